@@ -49,12 +49,7 @@ fn to_px(aabb: [f32; 4], size: u32) -> [f32; 4] {
     let s = size as f32;
     let (x0, y0) = world_to_px(aabb[0], aabb[3], size);
     let (x1, y1) = world_to_px(aabb[2], aabb[1], size);
-    [
-        x0.clamp(0.0, s),
-        y0.clamp(0.0, s),
-        x1.clamp(0.0, s),
-        y1.clamp(0.0, s),
-    ]
+    [x0.clamp(0.0, s), y0.clamp(0.0, s), x1.clamp(0.0, s), y1.clamp(0.0, s)]
 }
 
 /// Writes the boxes of every object (agent, debris, goal) into `out`, replacing its contents.

@@ -33,11 +33,13 @@ macro_rules! named_enum {
         impl FromStr for $name {
             type Err = EnvError;
             fn from_str(s: &str) -> Result<Self> {
-                let lower = s.to_ascii_lowercase().replace('-', "_");
+                // Case, '-' and '_' are ignored: "short-stick", "ShortStick", "domain_shift" all parse.
+                let squash = |t: &str| t.to_ascii_lowercase().replace(['-', '_'], "");
+                let key = squash(s);
                 $name::ALL
                     .iter()
                     .copied()
-                    .find(|v| v.name() == lower || v.name().replace('_', "") == lower)
+                    .find(|v| squash(v.name()) == key)
                     .ok_or_else(|| EnvError::UnknownName {
                         kind: $kind,
                         name: s.to_string(),
@@ -183,11 +185,7 @@ impl Default for EnvConfig {
 impl EnvConfig {
     /// A default config for an embodiment and debris count.
     pub fn new(embodiment: Embodiment, num_debris: usize) -> Self {
-        Self {
-            embodiment,
-            num_debris,
-            ..Self::default()
-        }
+        Self { embodiment, num_debris, ..Self::default() }
     }
 
     /// Checks ranges and consistency.
@@ -199,9 +197,7 @@ impl EnvConfig {
             )));
         }
         if self.max_episode_steps == Some(0) {
-            return Err(EnvError::InvalidConfig(
-                "max_episode_steps must be at least 1".into(),
-            ));
+            return Err(EnvError::InvalidConfig("max_episode_steps must be at least 1".into()));
         }
         if self.variant == Variant::SameShape {
             let others = DebrisShape::ALL.len() - 1;

@@ -109,12 +109,7 @@ pub fn finger_boxes(side: f32, opening_rad: f32) -> [([f32; 2], [f32; 2], f32); 
     // The finger frame rotates outward by the opening about the pivot.
     let rot = -side * opening_rad;
     let (s, c) = rot.sin_cos();
-    let to_body = |x: f32, y: f32| {
-        [
-            FINGER_PIVOT_XY[0] * side + c * x - s * y,
-            FINGER_PIVOT_XY[1] + s * x + c * y,
-        ]
-    };
+    let to_body = |x: f32, y: f32| [FINGER_PIVOT_XY[0] * side + c * x - s * y, FINGER_PIVOT_XY[1] + s * x + c * y];
     let upper_c = to_body(0.0, FINGER_UPPER_LEN / 2.0);
     let tilt = side * FINGER_LOWER_TILT;
     let (ts, tc) = tilt.sin_cos();

@@ -40,10 +40,7 @@ pub struct SweepToGoalEnv {
 
 impl std::fmt::Debug for SweepToGoalEnv {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("SweepToGoalEnv")
-            .field("cfg", &self.cfg)
-            .field("steps", &self.steps)
-            .finish()
+        f.debug_struct("SweepToGoalEnv").field("cfg", &self.cfg).field("steps", &self.steps).finish()
     }
 }
 
@@ -52,8 +49,7 @@ fn command(action: &[f32], has_fingers: bool) -> Command {
     let a = |i: usize| action.get(i).copied().unwrap_or(0.0).clamp(-1.0, 1.0);
     Command {
         speed: a(0).clamp(-embodiment::MAX_SPEED, embodiment::MAX_SPEED),
-        yaw_rate: (embodiment::TURN_GAIN * a(1))
-            .clamp(-embodiment::MAX_YAW_RATE, embodiment::MAX_YAW_RATE),
+        yaw_rate: (embodiment::TURN_GAIN * a(1)).clamp(-embodiment::MAX_YAW_RATE, embodiment::MAX_YAW_RATE),
         finger_target_rad: if has_fingers {
             (embodiment::FINGER_OPEN_RAD - a(2)).clamp(0.0, embodiment::FINGER_OPEN_RAD)
         } else {
@@ -79,10 +75,7 @@ impl SweepToGoalEnv {
             rng,
             init,
             world,
-            eval: TaskEval {
-                eval_score: 0.0,
-                reward: 0.0,
-            },
+            eval: TaskEval { eval_score: 0.0, reward: 0.0 },
             steps: 0,
             renderer: None,
         };
@@ -91,12 +84,7 @@ impl SweepToGoalEnv {
     }
 
     fn evaluate(&self) -> TaskEval {
-        task::evaluate(
-            &self.world,
-            &self.is_target,
-            self.cfg.counted_debris(),
-            self.cfg.reward,
-        )
+        task::evaluate(&self.world, &self.is_target, self.cfg.counted_debris(), self.cfg.reward)
     }
 
     /// Starts a new episode. With a seed, the random stream restarts from it; without, it goes on.
@@ -106,8 +94,7 @@ impl SweepToGoalEnv {
         }
         self.init = layout::sample(&self.cfg, &mut self.rng);
         self.is_target.clear();
-        self.is_target
-            .extend(self.init.debris.iter().map(|d| d.is_target));
+        self.is_target.extend(self.init.debris.iter().map(|d| d.is_target));
         self.world = World::new(self.emb, &self.init);
         self.steps = 0;
         self.eval = self.evaluate();
@@ -138,11 +125,7 @@ impl SweepToGoalEnv {
         self.world.step(command(action, self.emb.has_fingers));
         self.steps += 1;
         self.eval = self.evaluate();
-        Ok(StepOutcome {
-            reward: self.eval.reward,
-            eval_score: self.eval.eval_score,
-            truncated: self.is_over(),
-        })
+        Ok(StepOutcome { reward: self.eval.reward, eval_score: self.eval.eval_score, truncated: self.is_over() })
     }
 
     /// Whether the episode reached its time limit.
@@ -153,11 +136,7 @@ impl SweepToGoalEnv {
     /// Writes the state vector into `out` (length `spec().state_dim`).
     pub fn state_into(&self, out: &mut [f32]) -> Result<()> {
         if out.len() != self.spec.state_dim {
-            return Err(EnvError::BufferSize {
-                what: "state",
-                expected: self.spec.state_dim,
-                got: out.len(),
-            });
+            return Err(EnvError::BufferSize { what: "state", expected: self.spec.state_dim, got: out.len() });
         }
         let targets = (self.cfg.variant == Variant::SameShape).then_some(self.is_target.as_slice());
         observation::write_state(&self.world, self.emb.has_fingers, targets, out);

@@ -75,12 +75,8 @@ fn random_positions(n: usize, rng: &mut EnvRng) -> Vec<[f32; 2]> {
 }
 
 /// Shapes X-MAGICAL's TestShape draws from.
-const TEST_SHAPES: [DebrisShape; 4] = [
-    DebrisShape::Square,
-    DebrisShape::Pentagon,
-    DebrisShape::Star,
-    DebrisShape::Circle,
-];
+const TEST_SHAPES: [DebrisShape; 4] =
+    [DebrisShape::Square, DebrisShape::Pentagon, DebrisShape::Star, DebrisShape::Circle];
 
 /// Draws an episode's initial conditions. Deterministic in (`cfg`, the state of `rng`).
 pub fn sample(cfg: &EnvConfig, rng: &mut EnvRng) -> EpisodeInit {
@@ -90,8 +86,7 @@ pub fn sample(cfg: &EnvConfig, rng: &mut EnvRng) -> EpisodeInit {
         Layout::Random => random_positions(n, rng),
     };
     let mut goal_colour = cfg.goal_colour;
-    let mut looks: Vec<(DebrisShape, Colour, bool)> =
-        vec![(cfg.debris_shape, cfg.debris_colour, true); n];
+    let mut looks: Vec<(DebrisShape, Colour, bool)> = vec![(cfg.debris_shape, cfg.debris_colour, true); n];
     match cfg.variant {
         Variant::Standard => {}
         Variant::Shape => {
@@ -112,11 +107,8 @@ pub fn sample(cfg: &EnvConfig, rng: &mut EnvRng) -> EpisodeInit {
             }
         }
         Variant::SameShape => {
-            let mut others: Vec<DebrisShape> = DebrisShape::ALL
-                .iter()
-                .copied()
-                .filter(|&s| s != cfg.target_shape)
-                .collect();
+            let mut others: Vec<DebrisShape> =
+                DebrisShape::ALL.iter().copied().filter(|&s| s != cfg.target_shape).collect();
             rng.shuffle(&mut others);
             for (i, l) in looks.iter_mut().enumerate() {
                 *l = if i < cfg.same_shape_k {
@@ -131,17 +123,9 @@ pub fn sample(cfg: &EnvConfig, rng: &mut EnvRng) -> EpisodeInit {
     let debris = positions
         .into_iter()
         .zip(looks)
-        .map(|(xy, (shape, colour, is_target))| DebrisInit {
-            xy,
-            shape,
-            colour,
-            is_target,
-        })
+        .map(|(xy, (shape, colour, is_target))| DebrisInit { xy, shape, colour, is_target })
         .collect();
-    EpisodeInit {
-        debris,
-        goal_colour,
-    }
+    EpisodeInit { debris, goal_colour }
 }
 
 #[cfg(test)]
@@ -151,10 +135,7 @@ mod tests {
 
     #[test]
     fn fixed_layout_of_three_is_xmagicals_demo() {
-        assert_eq!(
-            fixed_positions(3),
-            vec![[-0.5, 0.0], [0.0, 0.0], [0.5, 0.0]]
-        );
+        assert_eq!(fixed_positions(3), vec![[-0.5, 0.0], [0.0, 0.0], [0.5, 0.0]]);
     }
 
     #[test]
@@ -163,31 +144,18 @@ mod tests {
         for n in 1..=MAX_DEBRIS {
             for layout in [Layout::Fixed, Layout::Random] {
                 for _ in 0..50 {
-                    let cfg = EnvConfig {
-                        num_debris: n,
-                        layout,
-                        ..EnvConfig::default()
-                    };
+                    let cfg = EnvConfig { num_debris: n, layout, ..EnvConfig::default() };
                     let init = sample(&cfg, &mut rng);
                     assert_eq!(init.debris.len(), n);
                     // 0.156 is the largest debris radius (the star); keep a small gap.
                     let r = crate::shape::STAR_OUTER_RADIUS;
                     for (i, a) in init.debris.iter().enumerate() {
-                        assert!(
-                            a.xy[0].abs() + r < 1.1 && a.xy[1] + r < 0.76,
-                            "{n} {layout}: {a:?}"
-                        );
-                        let dr = ((a.xy[0] - ROBOT_START_XY[0]).powi(2)
-                            + (a.xy[1] - ROBOT_START_XY[1]).powi(2))
-                        .sqrt();
+                        assert!(a.xy[0].abs() + r < 1.1 && a.xy[1] + r < 0.76, "{n} {layout}: {a:?}");
+                        let dr = ((a.xy[0] - ROBOT_START_XY[0]).powi(2) + (a.xy[1] - ROBOT_START_XY[1]).powi(2)).sqrt();
                         assert!(dr > r + 0.2, "{n} {layout}: debris {i} touches the robot");
-                        assert!(
-                            a.xy[1] - r > ROBOT_START_XY[1] + 0.05,
-                            "{n} {layout}: debris below the stick"
-                        );
+                        assert!(a.xy[1] - r > ROBOT_START_XY[1] + 0.05, "{n} {layout}: debris below the stick");
                         for b in &init.debris[i + 1..] {
-                            let d =
-                                ((a.xy[0] - b.xy[0]).powi(2) + (a.xy[1] - b.xy[1]).powi(2)).sqrt();
+                            let d = ((a.xy[0] - b.xy[0]).powi(2) + (a.xy[1] - b.xy[1]).powi(2)).sqrt();
                             assert!(d > 2.0 * r, "{n} {layout}: overlap {a:?} {b:?}");
                         }
                     }
@@ -200,22 +168,13 @@ mod tests {
     fn same_shape_has_exactly_k_targets_and_distinct_others() {
         let mut rng = EnvRng::seed(5);
         for k in 1..=2 {
-            let cfg = EnvConfig {
-                variant: Variant::SameShape,
-                same_shape_k: k,
-                ..EnvConfig::default()
-            };
+            let cfg = EnvConfig { variant: Variant::SameShape, same_shape_k: k, ..EnvConfig::default() };
             for _ in 0..20 {
                 let init = sample(&cfg, &mut rng);
                 let targets: Vec<_> = init.debris.iter().filter(|d| d.is_target).collect();
                 assert_eq!(targets.len(), k);
                 assert!(targets.iter().all(|d| d.shape == cfg.target_shape));
-                let others: Vec<_> = init
-                    .debris
-                    .iter()
-                    .filter(|d| !d.is_target)
-                    .map(|d| d.shape)
-                    .collect();
+                let others: Vec<_> = init.debris.iter().filter(|d| !d.is_target).map(|d| d.shape).collect();
                 assert!(others.iter().all(|&s| s != cfg.target_shape));
                 let mut dedup = others.clone();
                 dedup.dedup();

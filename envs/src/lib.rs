@@ -37,10 +37,8 @@ mod vec_env;
 mod world;
 
 pub use boxes::{ObjectBox, ObjectClass};
-pub use colour::Rgb;
-pub use config::{
-    Colour, DebrisShape, Embodiment, EnvConfig, Layout, RewardKind, Variant, MAX_DEBRIS,
-};
+pub use colour::{debris as colour_of_debris, goal as colour_of_goal, Rgb};
+pub use config::{Colour, DebrisShape, Embodiment, EnvConfig, Layout, RewardKind, Variant, MAX_DEBRIS};
 pub use embodiment::EmbodimentSpec;
 pub use env::{StepOutcome, SweepToGoalEnv};
 pub use error::{EnvError, Result};

@@ -3,7 +3,8 @@
 //! The camera shows `[-VIEW_HALF, VIEW_HALF]^2` (the arena zoomed out by 1.02), y up. Draw order:
 //! background, floor, goal, debris, fingers, robot body, eyes. No anti-aliasing, as in the
 //! original; every outlined shape is drawn as its outline colour and then its fill colour inset by
-//! the outline width (`max(1, round(size / 192))` px, 2 px at 384). Eyes look along the heading;
+//! the outline width (`max(1, round(size / 192))` px, 2 px at 384). Circles are regular polygons
+//! with one vertex per 4 px of frame size (16 to 100; X-MAGICAL always uses 100). Eyes look along the heading;
 //! X-MAGICAL's pupils also lag the body's rotation, which is not reproduced.
 
 use crate::colour::{self, Rgb};
@@ -48,13 +49,23 @@ pub struct Renderer {
     builder: Option<PathBuilder>,
     outlines: [Vec<[f32; 2]>; 6],
     inradii: [f32; 6],
+    /// Unit circle for the robot disc and circle debris, and a coarser one for eyes.
+    unit_circle: Vec<[f32; 2]>,
+    unit_eye: Vec<[f32; 2]>,
+}
+
+fn unit_polygon(segments: usize) -> Vec<[f32; 2]> {
+    (0..segments)
+        .map(|i| {
+            let a = std::f32::consts::TAU * i as f32 / segments as f32;
+            [a.cos(), a.sin()]
+        })
+        .collect()
 }
 
 impl std::fmt::Debug for Renderer {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Renderer")
-            .field("size", &self.size)
-            .finish()
+        f.debug_struct("Renderer").field("size", &self.size).finish()
     }
 }
 
@@ -69,16 +80,18 @@ impl Renderer {
             return Err(EnvError::FrameSize(size));
         }
         let pixmap = Pixmap::new(size, size).ok_or(EnvError::FrameSize(size))?;
-        let outlines: [Vec<[f32; 2]>; 6] =
-            std::array::from_fn(|i| shape::outline(DebrisShape::ALL[i]));
+        // X-MAGICAL draws 100-gons; below 400 px fewer segments look the same (one per 4 px).
+        let segments = ((size as usize) / 4).clamp(16, shape::CIRCLE_SEGMENTS);
+        let unit_circle = unit_polygon(segments);
+        let outlines: [Vec<[f32; 2]>; 6] = std::array::from_fn(|i| match DebrisShape::ALL[i] {
+            DebrisShape::Circle => {
+                unit_circle.iter().map(|p| [p[0] * shape::DEBRIS_SIZE, p[1] * shape::DEBRIS_SIZE]).collect()
+            }
+            s => shape::outline(s),
+        });
         let inradii: [f32; 6] = std::array::from_fn(|i| inradius(DebrisShape::ALL[i]));
-        Ok(Self {
-            size,
-            pixmap,
-            builder: Some(PathBuilder::new()),
-            outlines,
-            inradii,
-        })
+        let unit_eye = unit_polygon(((size as usize) / 16).clamp(8, EYE_SEGMENTS));
+        Ok(Self { size, pixmap, builder: Some(PathBuilder::new()), outlines, inradii, unit_circle, unit_eye })
     }
 
     /// The frame size in pixels.
@@ -99,20 +112,11 @@ impl Renderer {
             }
         }
         pb.close();
-        let mut paint = Paint {
-            anti_alias: false,
-            ..Paint::default()
-        };
+        let mut paint = Paint { anti_alias: false, ..Paint::default() };
         paint.set_color_rgba8(colour[0], colour[1], colour[2], 255);
         match pb.finish() {
             Some(path) => {
-                self.pixmap.fill_path(
-                    &path,
-                    &paint,
-                    FillRule::Winding,
-                    Transform::identity(),
-                    None,
-                );
+                self.pixmap.fill_path(&path, &paint, FillRule::Winding, Transform::identity(), None);
                 self.builder = Some(Path::clear(path));
             }
             None => self.builder = Some(PathBuilder::new()),
@@ -128,18 +132,25 @@ impl Renderer {
         }
     }
 
-    fn disc(&mut self, centre: [f32; 2], r: f32, segments: usize, colour: Rgb) {
-        let pose = Pose2 {
-            xy: centre,
-            angle_rad: 0.0,
-        };
-        self.fill(
-            colour,
-            &mut (0..segments).map(|i| {
-                let a = std::f32::consts::TAU * i as f32 / segments as f32;
-                place(pose, [r * a.cos(), r * a.sin()], 1.0)
-            }),
-        );
+    /// Paints the band between the squares of half-width `inner` and `outer` around the origin.
+    fn frame_strips(&mut self, colour: Rgb, inner: f32, outer: f32) {
+        let (mid, half) = ((outer + inner) / 2.0, (outer - inner) / 2.0);
+        let strips = [
+            ([0.0, mid], [outer, half]),
+            ([0.0, -mid], [outer, half]),
+            ([mid, 0.0], [half, inner]),
+            ([-mid, 0.0], [half, inner]),
+        ];
+        for (xy, [hx, hy]) in strips {
+            let corners = [[-hx, -hy], [hx, -hy], [hx, hy], [-hx, hy]];
+            self.fill(colour, &mut corners.iter().map(|p| [xy[0] + p[0], xy[1] + p[1]]));
+        }
+    }
+
+    fn disc(&mut self, centre: [f32; 2], r: f32, eye: bool, colour: Rgb) {
+        let unit = std::mem::take(if eye { &mut self.unit_eye } else { &mut self.unit_circle });
+        self.fill(colour, &mut unit.iter().map(|p| [centre[0] + r * p[0], centre[1] + r * p[1]]));
+        *(if eye { &mut self.unit_eye } else { &mut self.unit_circle }) = unit;
     }
 
     /// Renders the world into `out_rgb` (`size * size * 3` bytes, row-major, RGB).
@@ -152,42 +163,24 @@ impl Renderer {
     ) -> Result<()> {
         let n = (self.size * self.size * 3) as usize;
         if out_rgb.len() != n {
-            return Err(EnvError::BufferSize {
-                what: "frame",
-                expected: n,
-                got: out_rgb.len(),
-            });
+            return Err(EnvError::BufferSize { what: "frame", expected: n, got: out_rgb.len() });
         }
         let w_px = ((self.size as f32 / 192.0).round()).max(1.0);
         let w = w_px * 2.0 * VIEW_HALF / self.size as f32;
         let bg = colour::BACKGROUND;
-        self.pixmap
-            .fill(tiny_skia::Color::from_rgba8(bg[0], bg[1], bg[2], 255));
-        let origin = Pose2 {
-            xy: [0.0, 0.0],
-            angle_rad: 0.0,
-        };
-        self.rect(
-            origin,
-            [ARENA_HALF, ARENA_HALF],
-            colour::FLOOR,
-            colour::FLOOR_OUTLINE,
-            w * 0.5,
-        );
+        // The floor is drawn over the whole frame and the margin outside it repainted as four
+        // strips, so each pixel is written about once.
+        let fl = colour::FLOOR;
+        self.pixmap.fill(tiny_skia::Color::from_rgba8(fl[0], fl[1], fl[2], 255));
+        let (a, m) = (ARENA_HALF, VIEW_HALF);
+        let line = 0.5 * w;
+        self.frame_strips(bg, a, m);
+        self.frame_strips(colour::FLOOR_OUTLINE, a - line, a);
 
         let (gf, go) = colour::goal(init.goal_colour);
         let gy = (GOAL_XYXY[1] + ARENA_HALF) / 2.0;
-        let goal_pose = Pose2 {
-            xy: [0.0, gy],
-            angle_rad: 0.0,
-        };
-        self.rect(
-            goal_pose,
-            [ARENA_HALF, (ARENA_HALF - GOAL_XYXY[1]) / 2.0],
-            gf,
-            go,
-            w,
-        );
+        let goal_pose = Pose2 { xy: [0.0, gy], angle_rad: 0.0 };
+        self.rect(goal_pose, [ARENA_HALF, (ARENA_HALF - GOAL_XYXY[1]) / 2.0], gf, go, w);
 
         for (i, d) in init.debris.iter().enumerate() {
             let pose = world.debris_pose(i);
@@ -206,45 +199,43 @@ impl Renderer {
             for side in [1.0f32, -1.0] {
                 for (c, half, a) in embodiment::finger_boxes(side, world.finger_opening_rad()) {
                     let centre = place(robot, c, 1.0);
-                    let pose = Pose2 {
-                        xy: centre,
-                        angle_rad: robot.angle_rad + a,
-                    };
+                    let pose = Pose2 { xy: centre, angle_rad: robot.angle_rad + a };
                     self.rect(pose, half, colour::ROBOT, colour::ROBOT_OUTLINE, w * 0.6);
                 }
             }
             let r = embodiment::ROBOT_RADIUS;
-            self.disc(robot.xy, r, shape::CIRCLE_SEGMENTS, colour::ROBOT_OUTLINE);
-            self.disc(robot.xy, r - w, shape::CIRCLE_SEGMENTS, colour::ROBOT);
+            self.disc(robot.xy, r, false, colour::ROBOT_OUTLINE);
+            self.disc(robot.xy, r - w, false, colour::ROBOT);
         } else {
-            self.rect(
-                robot,
-                emb.half_extents,
-                colour::ROBOT,
-                colour::ROBOT_OUTLINE,
-                w,
-            );
+            self.rect(robot, emb.half_extents, colour::ROBOT, colour::ROBOT_OUTLINE, w);
         }
         for side in [1.0f32, -1.0] {
             let eye = place(robot, [side * emb.eye_xy[0], emb.eye_xy[1]], 1.0);
-            self.disc(eye, embodiment::EYE_RADIUS, EYE_SEGMENTS, colour::EYE);
+            self.disc(eye, embodiment::EYE_RADIUS, true, colour::EYE);
             let look = embodiment::EYE_RADIUS - embodiment::PUPIL_RADIUS;
-            let pupil = place(
-                robot,
-                [side * emb.eye_xy[0], emb.eye_xy[1] + 0.6 * look],
-                1.0,
-            );
-            self.disc(pupil, embodiment::PUPIL_RADIUS, EYE_SEGMENTS, colour::PUPIL);
+            let pupil = place(robot, [side * emb.eye_xy[0], emb.eye_xy[1] + 0.6 * look], 1.0);
+            self.disc(pupil, embodiment::PUPIL_RADIUS, true, colour::PUPIL);
         }
 
-        // Opaque RGBA (premultiplied = straight) to RGB.
-        for (dst, src) in out_rgb
-            .chunks_exact_mut(3)
-            .zip(self.pixmap.data().chunks_exact(4))
-        {
-            dst.copy_from_slice(&src[..3]);
-        }
+        rgba_to_rgb(self.pixmap.data(), out_rgb);
         Ok(())
+    }
+}
+
+/// Opaque RGBA (premultiplied equals straight when alpha is 255) to packed RGB, four pixels at a
+/// time through 32-bit words.
+fn rgba_to_rgb(src: &[u8], dst: &mut [u8]) {
+    let word = |b: &[u8]| u32::from_le_bytes([b[0], b[1], b[2], b[3]]);
+    let mut src4 = src.chunks_exact(16);
+    let mut dst4 = dst.chunks_exact_mut(12);
+    for (s, d) in (&mut src4).zip(&mut dst4) {
+        let (p0, p1, p2, p3) = (word(&s[0..4]), word(&s[4..8]), word(&s[8..12]), word(&s[12..16]));
+        d[0..4].copy_from_slice(&((p0 & 0x00ff_ffff) | (p1 << 24)).to_le_bytes());
+        d[4..8].copy_from_slice(&(((p1 >> 8) & 0xffff) | (p2 << 16)).to_le_bytes());
+        d[8..12].copy_from_slice(&(((p2 >> 16) & 0xff) | (p3 << 8)).to_le_bytes());
+    }
+    for (s, d) in src4.remainder().chunks_exact(4).zip(dst4.into_remainder().chunks_exact_mut(3)) {
+        d.copy_from_slice(&s[..3]);
     }
 }
 

@@ -41,11 +41,7 @@ pub fn outline(shape: DebrisShape) -> Vec<[f32; 2]> {
         DebrisShape::Hexagon => regular(6, equal_area_circumradius(6), 0.0),
         DebrisShape::Star => (0..10)
             .map(|i| {
-                let r = if i % 2 == 0 {
-                    STAR_OUTER_RADIUS
-                } else {
-                    STAR_INNER_RADIUS
-                };
+                let r = if i % 2 == 0 { STAR_OUTER_RADIUS } else { STAR_INNER_RADIUS };
                 let a = up + PI * i as f32 / 5.0;
                 [r * a.cos(), r * a.sin()]
             })
@@ -88,12 +84,7 @@ mod tests {
     #[test]
     fn polygons_have_the_area_of_the_debris_circle() {
         let target = PI * DEBRIS_SIZE * DEBRIS_SIZE;
-        for s in [
-            DebrisShape::Square,
-            DebrisShape::Triangle,
-            DebrisShape::Pentagon,
-            DebrisShape::Hexagon,
-        ] {
+        for s in [DebrisShape::Square, DebrisShape::Triangle, DebrisShape::Pentagon, DebrisShape::Hexagon] {
             let a = area(&outline(s));
             assert!((a - target).abs() < 1e-5, "{s}: {a} vs {target}");
         }
@@ -113,14 +104,8 @@ mod tests {
 
     #[test]
     fn star_pieces_cover_the_star_area() {
-        let total: f32 = convex_pieces(DebrisShape::Star)
-            .iter()
-            .map(|p| area(p))
-            .sum();
+        let total: f32 = convex_pieces(DebrisShape::Star).iter().map(|p| area(p)).sum();
         let star = area(&outline(DebrisShape::Star));
-        assert!(
-            total > 0.0 && (total - star).abs() < 1e-6,
-            "{total} vs {star}"
-        );
+        assert!(total > 0.0 && (total - star).abs() < 1e-6, "{total} vs {star}");
     }
 }

@@ -15,10 +15,7 @@ use crate::world::{World, GOAL_XYXY};
 
 /// Whether a world-frame AABB `[x0, y0, x1, y1]` lies entirely inside the goal zone.
 pub fn aabb_in_goal(aabb: [f32; 4]) -> bool {
-    aabb[0] >= GOAL_XYXY[0]
-        && aabb[1] >= GOAL_XYXY[1]
-        && aabb[2] <= GOAL_XYXY[2]
-        && aabb[3] <= GOAL_XYXY[3]
+    aabb[0] >= GOAL_XYXY[0] && aabb[1] >= GOAL_XYXY[1] && aabb[2] <= GOAL_XYXY[2] && aabb[3] <= GOAL_XYXY[3]
 }
 
 /// The task's view of the world at one instant.
@@ -63,5 +60,49 @@ mod tests {
         assert!(aabb_in_goal([-0.1, 0.77, 0.1, 0.98]));
         assert!(!aabb_in_goal([-0.1, 0.75, 0.1, 0.96]));
         assert!(aabb_in_goal([-1.1, 0.76, -0.9, 1.1]));
+    }
+}
+
+#[cfg(test)]
+mod score_tests {
+    use super::*;
+    use crate::config::{Colour, DebrisShape, Embodiment};
+    use crate::embodiment::EmbodimentSpec;
+    use crate::layout::{DebrisInit, EpisodeInit};
+
+    fn world_with(debris: &[([f32; 2], bool)]) -> (World, Vec<bool>) {
+        let init = EpisodeInit {
+            debris: debris
+                .iter()
+                .map(|&(xy, is_target)| DebrisInit { xy, shape: DebrisShape::Square, colour: Colour::Red, is_target })
+                .collect(),
+            goal_colour: Colour::Red,
+        };
+        (World::new(EmbodimentSpec::of(Embodiment::ShortStick), &init), debris.iter().map(|d| d.1).collect())
+    }
+
+    #[test]
+    fn standard_score_and_dense_reward_by_hand() {
+        // One square fully inside (centre 0.9, bottom 0.794), one straddling (bottom 0.694), one at 0.
+        let (w, t) = world_with(&[([-0.5, 0.9], true), ([0.0, 0.8], true), ([0.5, 0.0], true)]);
+        let e = evaluate(&w, &t, 3, RewardKind::Dense);
+        assert!((e.eval_score - 1.0 / 3.0).abs() < 1e-6);
+        // d = 0 (in goal) + (1 - 0.8) + (1 - 0) over 3.
+        assert!((e.reward + (0.2 + 1.0) / 3.0).abs() < 1e-5, "{}", e.reward);
+        assert_eq!(evaluate(&w, &t, 3, RewardKind::Sparse).reward, e.eval_score);
+    }
+
+    #[test]
+    fn same_shape_score_counts_wrong_debris_against() {
+        // Targets: two; one target in the goal and one non-target in the goal: (1 - 1) / 2 = 0.
+        let (w, t) = world_with(&[([-0.5, 0.9], true), ([0.0, 0.0], true), ([0.5, 0.9], false)]);
+        let e = evaluate(&w, &t, 2, RewardKind::Dense);
+        assert_eq!(e.eval_score, 0.0);
+        assert!((e.reward + (1.0 + 1.0) / 3.0).abs() < 1e-5, "{}", e.reward);
+        // Both targets in, the other out: success.
+        let (w, t) = world_with(&[([-0.5, 0.9], true), ([0.0, 0.9], true), ([0.5, 0.0], false)]);
+        let e = evaluate(&w, &t, 2, RewardKind::Dense);
+        assert_eq!(e.eval_score, 1.0);
+        assert_eq!(e.reward, 0.0);
     }
 }

@@ -47,17 +47,11 @@ fn check_len(what: &'static str, got: usize, expected: usize) -> Result<()> {
     if got == expected {
         Ok(())
     } else {
-        Err(EnvError::BufferSize {
-            what,
-            expected,
-            got,
-        })
+        Err(EnvError::BufferSize { what, expected, got })
     }
 }
 
-fn none_iter<'a, T: Send + 'a>(
-    n: usize,
-) -> impl IndexedParallelIterator<Item = Option<&'a mut [T]>> {
+fn none_iter<'a, T: Send + 'a>(n: usize) -> impl IndexedParallelIterator<Item = Option<&'a mut [T]>> {
     (0..n).into_par_iter().map(|_| None)
 }
 
@@ -65,9 +59,7 @@ impl VecEnv {
     /// `num_envs` environments; env `i` is reset with `seed + i`.
     pub fn new(cfg: EnvConfig, num_envs: usize, seed: u64) -> Result<Self> {
         if num_envs == 0 {
-            return Err(EnvError::InvalidConfig(
-                "num_envs must be at least 1".into(),
-            ));
+            return Err(EnvError::InvalidConfig("num_envs must be at least 1".into()));
         }
         let mut envs = Vec::with_capacity(num_envs);
         for i in 0..num_envs {
@@ -118,12 +110,8 @@ impl VecEnv {
             Some(f) => Either::Left(f.par_chunks_mut(frame_len).map(Some)),
             None => Either::Right(none_iter(n)),
         };
-        self.envs
-            .par_iter_mut()
-            .enumerate()
-            .zip(states.par_chunks_mut(sd))
-            .zip(frames_it)
-            .try_for_each(|(((i, env), state), frame)| {
+        self.envs.par_iter_mut().enumerate().zip(states.par_chunks_mut(sd)).zip(frames_it).try_for_each(
+            |(((i, env), state), frame)| {
                 if mask.is_none_or(|m| m[i]) {
                     env.reset(seeds.map(|s| s[i]));
                 }
@@ -132,17 +120,13 @@ impl VecEnv {
                     Some(f) => env.render_into(size, f),
                     None => Ok(()),
                 }
-            })
+            },
+        )
     }
 
     /// Steps every environment with its row of `actions` (`n * action_dim`, row-major).
     /// Every action is checked before any environment moves, so a bad batch changes nothing.
-    pub fn step(
-        &mut self,
-        actions: &[f32],
-        autoreset: AutoReset,
-        out: VecStepBuffers<'_>,
-    ) -> Result<()> {
+    pub fn step(&mut self, actions: &[f32], autoreset: AutoReset, out: VecStepBuffers<'_>) -> Result<()> {
         let n = self.envs.len();
         let (ad, sd) = (self.spec.action_dim, self.spec.state_dim);
         check_len("actions", actions.len(), n * ad)?;
@@ -158,9 +142,7 @@ impl VecEnv {
         }
         if autoreset == AutoReset::Disabled {
             if let Some(i) = self.envs.iter().position(|e| e.is_over()) {
-                return Err(EnvError::EpisodeOver {
-                    steps: self.envs[i].steps(),
-                });
+                return Err(EnvError::EpisodeOver { steps: self.envs[i].steps() });
             }
         }
         let (frames, size) = split_frames(out.frames, n)?;
@@ -182,29 +164,27 @@ impl VecEnv {
             .zip(out.truncated.par_iter_mut())
             .zip(frames_it)
             .zip(finals_it)
-            .try_for_each(
-                |(((((((env, action), state), reward), score), truncated), frame), fin)| {
-                    if env.is_over() {
-                        // Only reachable with SameStep after an external change; start afresh.
-                        env.reset(None);
+            .try_for_each(|(((((((env, action), state), reward), score), truncated), frame), fin)| {
+                if env.is_over() {
+                    // Only reachable with SameStep after an external change; start afresh.
+                    env.reset(None);
+                }
+                let o = env.step(action)?;
+                *reward = o.reward;
+                *score = o.eval_score;
+                *truncated = o.truncated;
+                if o.truncated && autoreset == AutoReset::SameStep {
+                    if let Some(f) = fin {
+                        env.state_into(f)?;
                     }
-                    let o = env.step(action)?;
-                    *reward = o.reward;
-                    *score = o.eval_score;
-                    *truncated = o.truncated;
-                    if o.truncated && autoreset == AutoReset::SameStep {
-                        if let Some(f) = fin {
-                            env.state_into(f)?;
-                        }
-                        env.reset(None);
-                    }
-                    env.state_into(state)?;
-                    match frame {
-                        Some(f) => env.render_into(size, f),
-                        None => Ok(()),
-                    }
-                },
-            )
+                    env.reset(None);
+                }
+                env.state_into(state)?;
+                match frame {
+                    Some(f) => env.render_into(size, f),
+                    None => Ok(()),
+                }
+            })
     }
 }
 

@@ -124,19 +124,14 @@ impl World {
                 .friction_combine_rule(CoefficientCombineRule::Multiply)
                 .restitution(0.0)
                 .collision_groups(groups(WALL_GROUP, ROBOT_GROUP | DEBRIS_GROUP));
-            phys.colliders
-                .insert_with_parent(c, ground, &mut phys.bodies);
+            phys.colliders.insert_with_parent(c, ground, &mut phys.bodies);
         }
 
         let robot = phys.bodies.insert(
             RigidBodyBuilder::dynamic()
                 .translation(Vector::new(ROBOT_START_XY[0], ROBOT_START_XY[1]))
                 .can_sleep(false)
-                .additional_mass_properties(MassProperties::new(
-                    Vector::ZERO,
-                    emb.mass,
-                    emb.inertia,
-                )),
+                .additional_mass_properties(MassProperties::new(Vector::ZERO, emb.mass, emb.inertia)),
         );
         let robot_groups = groups(ROBOT_GROUP, DEBRIS_GROUP | WALL_GROUP);
         let body = if emb.has_fingers {
@@ -150,8 +145,7 @@ impl World {
             .friction_combine_rule(CoefficientCombineRule::Multiply)
             .restitution(0.0)
             .collision_groups(robot_groups);
-        phys.colliders
-            .insert_with_parent(body, robot, &mut phys.bodies);
+        phys.colliders.insert_with_parent(body, robot, &mut phys.bodies);
         let mut finger_colliders = Vec::new();
         if emb.has_fingers {
             for side in [1.0f32, -1.0] {
@@ -163,11 +157,7 @@ impl World {
                         .friction_combine_rule(CoefficientCombineRule::Multiply)
                         .restitution(0.0)
                         .collision_groups(robot_groups);
-                    finger_colliders.push(phys.colliders.insert_with_parent(
-                        c,
-                        robot,
-                        &mut phys.bodies,
-                    ));
+                    finger_colliders.push(phys.colliders.insert_with_parent(c, robot, &mut phys.bodies));
                 }
             }
         }
@@ -176,27 +166,17 @@ impl World {
         let mut debris_colliders = Vec::with_capacity(init.debris.len());
         let mut debris_inertia = Vec::with_capacity(init.debris.len());
         for d in &init.debris {
-            let h = phys.bodies.insert(
-                RigidBodyBuilder::dynamic()
-                    .translation(Vector::new(d.xy[0], d.xy[1]))
-                    .can_sleep(true),
-            );
+            let h = phys
+                .bodies
+                .insert(RigidBodyBuilder::dynamic().translation(Vector::new(d.xy[0], d.xy[1])).can_sleep(true));
             let c = collider_for(d.shape)
                 .mass(DEBRIS_MASS)
                 .friction(DEBRIS_FRICTION)
                 .friction_combine_rule(CoefficientCombineRule::Multiply)
                 .restitution(0.0)
-                .collision_groups(groups(
-                    DEBRIS_GROUP,
-                    ROBOT_GROUP | DEBRIS_GROUP | WALL_GROUP,
-                ));
+                .collision_groups(groups(DEBRIS_GROUP, ROBOT_GROUP | DEBRIS_GROUP | WALL_GROUP));
             debris_colliders.push(phys.colliders.insert_with_parent(c, h, &mut phys.bodies));
-            debris_inertia.push(
-                phys.bodies[h]
-                    .mass_properties()
-                    .local_mprops
-                    .principal_inertia(),
-            );
+            debris_inertia.push(phys.bodies[h].mass_properties().local_mprops.principal_inertia());
             debris.push(h);
         }
 
@@ -251,18 +231,10 @@ impl World {
             }
             let v = rb.linvel();
             let len = v.length();
-            let nv = if len <= cap_v {
-                Vector::ZERO
-            } else {
-                v * (1.0 - cap_v / len)
-            };
+            let nv = if len <= cap_v { Vector::ZERO } else { v * (1.0 - cap_v / len) };
             let w = rb.angvel();
             let cap_w = DEBRIS_FLOOR_TORQUE * DT / inertia;
-            let nw = if w.abs() <= cap_w {
-                0.0
-            } else {
-                w - w.signum() * cap_w
-            };
+            let nw = if w.abs() <= cap_w { 0.0 } else { w - w.signum() * cap_w };
             rb.set_linvel(nv, false);
             rb.set_angvel(nw, false);
         }
@@ -274,12 +246,16 @@ impl World {
         let closing = self.finger_rate < 0.0;
         let blocked = closing && self.fingers_touch_debris();
         if !blocked {
-            self.finger_opening_rad = (self.finger_opening_rad + self.finger_rate * DT)
-                .clamp(0.0, embodiment::FINGER_OPEN_RAD);
+            self.finger_opening_rad =
+                (self.finger_opening_rad + self.finger_rate * DT).clamp(0.0, embodiment::FINGER_OPEN_RAD);
         }
+        let moved = self.finger_rate != 0.0 && !blocked;
         let err = target_rad - self.finger_opening_rad;
-        self.finger_rate = (embodiment::FINGER_GAIN * err)
-            .clamp(-embodiment::FINGER_MAX_RATE, embodiment::FINGER_MAX_RATE);
+        self.finger_rate =
+            (embodiment::FINGER_GAIN * err).clamp(-embodiment::FINGER_MAX_RATE, embodiment::FINGER_MAX_RATE);
+        if !moved {
+            return;
+        }
         let mut k = 0;
         for side in [1.0f32, -1.0] {
             for b in embodiment::finger_boxes(side, self.finger_opening_rad) {
@@ -297,10 +273,7 @@ impl World {
         self.finger_colliders.iter().skip(1).step_by(2).any(|&f| {
             self.phys.narrow_phase.contact_pairs_with(f).any(|p| {
                 p.has_any_active_contact()
-                    && self
-                        .debris_colliders
-                        .iter()
-                        .any(|&d| d == p.collider1 || d == p.collider2)
+                    && self.debris_colliders.iter().any(|&d| d == p.collider1 || d == p.collider2)
             })
         })
     }
@@ -309,10 +282,7 @@ impl World {
     pub fn robot_pose(&self) -> Pose2 {
         let rb = &self.phys.bodies[self.robot];
         let t = rb.translation();
-        Pose2 {
-            xy: [t.x, t.y],
-            angle_rad: rb.rotation().angle(),
-        }
+        Pose2 { xy: [t.x, t.y], angle_rad: rb.rotation().angle() }
     }
 
     /// The robot's linear speed.
@@ -329,10 +299,7 @@ impl World {
     pub fn debris_pose(&self, i: usize) -> Pose2 {
         let rb = &self.phys.bodies[self.debris[i]];
         let t = rb.translation();
-        Pose2 {
-            xy: [t.x, t.y],
-            angle_rad: rb.rotation().angle(),
-        }
+        Pose2 { xy: [t.x, t.y], angle_rad: rb.rotation().angle() }
     }
 
     /// Number of debris.
@@ -348,20 +315,10 @@ impl World {
     /// World-frame AABB of the whole robot (body and fingers).
     pub fn robot_aabb(&self) -> [f32; 4] {
         let rb = &self.phys.bodies[self.robot];
-        let mut out = [
-            f32::INFINITY,
-            f32::INFINITY,
-            f32::NEG_INFINITY,
-            f32::NEG_INFINITY,
-        ];
+        let mut out = [f32::INFINITY, f32::INFINITY, f32::NEG_INFINITY, f32::NEG_INFINITY];
         for &c in rb.colliders() {
             let a = aabb_of(&self.phys.colliders[c]);
-            out = [
-                out[0].min(a[0]),
-                out[1].min(a[1]),
-                out[2].max(a[2]),
-                out[3].max(a[3]),
-            ];
+            out = [out[0].min(a[0]), out[1].min(a[1]), out[2].max(a[2]), out[3].max(a[3])];
         }
         out
     }
@@ -370,11 +327,7 @@ impl World {
     pub fn is_finite(&self) -> bool {
         self.phys.bodies.iter().all(|(_, b)| {
             let (t, v) = (b.translation(), b.linvel());
-            t.x.is_finite()
-                && t.y.is_finite()
-                && v.x.is_finite()
-                && v.y.is_finite()
-                && b.angvel().is_finite()
+            t.x.is_finite() && t.y.is_finite() && v.x.is_finite() && v.y.is_finite() && b.angvel().is_finite()
         })
     }
 }

@@ -8,24 +8,15 @@
 use serde_json::Value;
 use virl_envs::{Embodiment, EnvConfig, Layout, SweepToGoalEnv};
 
-const ALL: [Embodiment; 4] = [
-    Embodiment::Gripper,
-    Embodiment::ShortStick,
-    Embodiment::MediumStick,
-    Embodiment::LongStick,
-];
+const ALL: [Embodiment; 4] =
+    [Embodiment::Gripper, Embodiment::ShortStick, Embodiment::MediumStick, Embodiment::LongStick];
 
 fn reference() -> Value {
-    serde_json::from_str(include_str!("data/xmagical-trajectories.json"))
-        .expect("reference JSON parses")
+    serde_json::from_str(include_str!("data/xmagical-trajectories.json")).expect("reference JSON parses")
 }
 
 fn floats(v: &Value) -> Vec<f64> {
-    v.as_array()
-        .expect("array")
-        .iter()
-        .map(|x| x.as_f64().unwrap_or(f64::NAN))
-        .collect()
+    v.as_array().expect("array").iter().map(|x| x.as_f64().unwrap_or(f64::NAN)).collect()
 }
 
 /// One reference sequence, and ours under the same action.
@@ -44,50 +35,33 @@ struct Run {
 }
 
 fn run(emb: Embodiment, action: &[f32], steps: usize) -> Run {
-    let cfg = EnvConfig {
-        layout: Layout::Fixed,
-        ..EnvConfig::new(emb, 3)
-    };
+    let cfg = EnvConfig { layout: Layout::Fixed, ..EnvConfig::new(emb, 3) };
     let mut env = SweepToGoalEnv::new(cfg).expect("env");
     env.reset(Some(0));
     let state = |env: &SweepToGoalEnv| env.state().iter().map(|&x| x as f64).collect::<Vec<_>>();
-    let mut r = Run {
-        states: vec![state(&env)],
-        ..Run::default()
-    };
+    let mut r = Run { states: vec![state(&env)], ..Run::default() };
     for _ in 0..steps {
         env.step(action).expect("step");
         r.angle.push(env.robot_pose().angle_rad as f64);
         r.speed.push(env.robot_speed() as f64);
         r.finger.push(env.finger_width() as f64);
         r.states.push(state(&env));
-        r.in_goal
-            .push((0..3).filter(|&i| env.debris_in_goal(i)).count());
+        r.in_goal.push((0..3).filter(|&i| env.debris_in_goal(i)).count());
     }
     r
 }
 
 fn pair(e: Embodiment, seq: &str) -> Pair {
     let reference = reference()["embodiments"][e.name()][seq].clone();
-    let action: Vec<f32> = floats(&reference["action"])
-        .iter()
-        .map(|&x| x as f32)
-        .collect();
+    let action: Vec<f32> = floats(&reference["action"]).iter().map(|&x| x as f32).collect();
     let steps = reference["steps"].as_u64().expect("steps") as usize;
-    Pair {
-        ours: run(e, &action, steps),
-        reference,
-    }
+    Pair { ours: run(e, &action, steps), reference }
 }
 
 fn assert_close(what: &str, ours: &[f64], theirs: &[f64], tol: f64) {
     assert_eq!(ours.len(), theirs.len(), "{what}: lengths");
     for (i, (a, b)) in ours.iter().zip(theirs).enumerate() {
-        assert!(
-            (a - b).abs() <= tol,
-            "{what}, step {}: ours {a:.4}, X-MAGICAL {b:.4} (tolerance {tol})",
-            i + 1
-        );
+        assert!((a - b).abs() <= tol, "{what}, step {}: ours {a:.4}, X-MAGICAL {b:.4} (tolerance {tol})", i + 1);
     }
 }
 
@@ -95,12 +69,7 @@ fn assert_close(what: &str, ours: &[f64], theirs: &[f64], tol: f64) {
 fn initial_state_vector_matches_to_1e4() {
     for e in ALL {
         let p = pair(e, "forward");
-        assert_close(
-            &format!("{e} initial state"),
-            &p.ours.states[0],
-            &floats(&p.reference["state"][0]),
-            1e-4,
-        );
+        assert_close(&format!("{e} initial state"), &p.ours.states[0], &floats(&p.reference["state"][0]), 1e-4);
     }
 }
 
@@ -108,10 +77,7 @@ fn initial_state_vector_matches_to_1e4() {
 fn wrapped(ours: &[f64], theirs: &[f64]) -> Vec<f64> {
     ours.iter()
         .zip(theirs)
-        .map(|(a, b)| {
-            b + (a - b + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
-                - std::f64::consts::PI
-        })
+        .map(|(a, b)| b + (a - b + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI)
         .collect()
 }
 
@@ -125,28 +91,11 @@ fn drive_speed_and_position_profiles_match() {
         for seq in ["forward", "forward_half"] {
             let p = pair(e, seq);
             let speed_ref = floats(&p.reference["speed"]);
-            assert_close(
-                &format!("{e} {seq} speed"),
-                &p.ours.speed[..5],
-                &speed_ref[..5],
-                0.01,
-            );
+            assert_close(&format!("{e} {seq} speed"), &p.ours.speed[..5], &speed_ref[..5], 0.01);
             let y_ours: Vec<f64> = p.ours.states[1..=12].iter().map(|s| s[1]).collect();
-            let y_ref: Vec<f64> = (1..=12)
-                .map(|k| p.reference["state"][k][1].as_f64().unwrap_or(f64::NAN))
-                .collect();
-            assert_close(
-                &format!("{e} {seq} robot y, free"),
-                &y_ours[..5],
-                &y_ref[..5],
-                0.005,
-            );
-            assert_close(
-                &format!("{e} {seq} robot y, pushing"),
-                &y_ours,
-                &y_ref,
-                0.02,
-            );
+            let y_ref: Vec<f64> = (1..=12).map(|k| p.reference["state"][k][1].as_f64().unwrap_or(f64::NAN)).collect();
+            assert_close(&format!("{e} {seq} robot y, free"), &y_ours[..5], &y_ref[..5], 0.005);
+            assert_close(&format!("{e} {seq} robot y, pushing"), &y_ours, &y_ref, 0.02);
         }
     }
 }
@@ -167,21 +116,10 @@ fn turn_rates_match() {
                     &theirs[..2],
                     tol,
                 );
-                let (a, b) = (
-                    p.ours.angle.last().copied().unwrap_or(0.0),
-                    theirs.last().copied().unwrap_or(0.0),
-                );
-                assert!(
-                    (a - b).abs() < 0.06,
-                    "{e} {seq}: jams at {a:.3} rad, X-MAGICAL at {b:.3}"
-                );
+                let (a, b) = (p.ours.angle.last().copied().unwrap_or(0.0), theirs.last().copied().unwrap_or(0.0));
+                assert!((a - b).abs() < 0.06, "{e} {seq}: jams at {a:.3} rad, X-MAGICAL at {b:.3}");
             } else {
-                assert_close(
-                    &format!("{e} {seq} angle"),
-                    &wrapped(&p.ours.angle, &theirs),
-                    &theirs,
-                    tol,
-                );
+                assert_close(&format!("{e} {seq} angle"), &wrapped(&p.ours.angle, &theirs), &theirs, tol);
             }
         }
     }
@@ -191,12 +129,7 @@ fn turn_rates_match() {
 fn gripper_closes_like_xmagical() {
     // Finger width after each step of a2 = 1 from open: within 0.03.
     let p = pair(Embodiment::Gripper, "close_gripper");
-    assert_close(
-        "finger width",
-        &p.ours.finger,
-        &floats(&p.reference["finger_width"]),
-        0.03,
-    );
+    assert_close("finger width", &p.ours.finger, &floats(&p.reference["finger_width"]), 0.03);
 }
 
 /// First step (1-based) at which the reference's middle debris is inside the goal: its centre
@@ -205,11 +138,7 @@ fn reference_goal_steps(states: &Value, half: f64) -> Vec<usize> {
     let states = states.as_array().expect("states");
     (0..3)
         .filter_map(|i| {
-            states
-                .iter()
-                .skip(1)
-                .position(|s| s[3 + 2 * i].as_f64().unwrap_or(0.0) >= 0.76 + half)
-                .map(|k| k + 1)
+            states.iter().skip(1).position(|s| s[3 + 2 * i].as_f64().unwrap_or(0.0) >= 0.76 + half).map(|k| k + 1)
         })
         .collect()
 }
@@ -226,25 +155,10 @@ fn full_speed_push_scores_the_same_debris_at_about_the_same_step() {
         let ref_final = ref_steps.len();
         let ref_when = ref_steps.iter().copied().max().expect("reference scores");
         let ours_final = *p.ours.in_goal.last().expect("steps");
-        assert_eq!(
-            ours_final, ref_final,
-            "{e}: {ours_final} debris in the goal at the end, X-MAGICAL {ref_final}"
-        );
-        let ours_when = p
-            .ours
-            .in_goal
-            .iter()
-            .position(|&c| c == ref_final)
-            .expect("reaches")
-            + 1;
-        assert!(
-            ours_when.abs_diff(ref_when) <= 2,
-            "{e}: in the goal at step {ours_when}, X-MAGICAL {ref_when}"
-        );
+        assert_eq!(ours_final, ref_final, "{e}: {ours_final} debris in the goal at the end, X-MAGICAL {ref_final}");
+        let ours_when = p.ours.in_goal.iter().position(|&c| c == ref_final).expect("reaches") + 1;
+        assert!(ours_when.abs_diff(ref_when) <= 2, "{e}: in the goal at step {ours_when}, X-MAGICAL {ref_when}");
         let final_score = floats(&p.reference["score"]).last().copied().unwrap_or(0.0);
-        assert!(
-            (ours_final as f64 / 3.0 - final_score).abs() < 1e-3,
-            "{e}: final score"
-        );
+        assert!((ours_final as f64 / 3.0 - final_score).abs() < 1e-3, "{e}: final score");
     }
 }
