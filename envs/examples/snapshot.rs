@@ -22,7 +22,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let steps: u32 = arg("--steps", "0").parse()?;
     let mut env = SweepToGoalEnv::new(cfg)?;
     env.reset(Some(arg("--seed", "0").parse()?));
-    let a = vec![0.6f32, 0.05, 1.0];
+    let a = [0.6f32, 0.05, 1.0];
     for _ in 0..steps {
         env.step(&a[..env.spec().action_dim])?;
     }
