@@ -103,21 +103,32 @@ pub const EYE_RADIUS: f32 = 0.04;
 /// Pupil radius.
 pub const PUPIL_RADIUS: f32 = 0.024;
 
-/// One finger's two boxes in the body frame, as (centre_xy, half_extents, angle_rad), for a
-/// finger on `side` (+1 right, -1 left) opened by `opening_rad` (0 closed .. pi/8 open).
-pub fn finger_boxes(side: f32, opening_rad: f32) -> [([f32; 2], [f32; 2], f32); 2] {
-    // The finger frame rotates outward by the opening about the pivot.
-    let rot = -side * opening_rad;
-    let (s, c) = rot.sin_cos();
-    let to_body = |x: f32, y: f32| [FINGER_PIVOT_XY[0] * side + c * x - s * y, FINGER_PIVOT_XY[1] + s * x + c * y];
-    let upper_c = to_body(0.0, FINGER_UPPER_LEN / 2.0);
+/// A box as (centre_xy, half_extents, angle_rad).
+pub type FingerBox = ([f32; 2], [f32; 2], f32);
+
+/// One finger's two boxes in its own frame (origin at the pivot, +y along the upper arm), for a
+/// finger on `side` (+1 right, -1 left): the upper arm, then the forearm leaning inward.
+pub fn finger_local_boxes(side: f32) -> [FingerBox; 2] {
     let tilt = side * FINGER_LOWER_TILT;
-    let (ts, tc) = tilt.sin_cos();
-    // Forearm starts at the upper arm's tip and leans inward.
-    let lx = -ts * FINGER_LOWER_LEN / 2.0;
-    let ly = FINGER_UPPER_LEN + tc * FINGER_LOWER_LEN / 2.0;
-    let lower_c = to_body(lx, ly);
-    let half = [FINGER_THICKNESS / 2.0, FINGER_UPPER_LEN / 2.0];
-    let half_lower = [FINGER_THICKNESS / 2.0, FINGER_LOWER_LEN / 2.0];
-    [(upper_c, half, rot), (lower_c, half_lower, rot + tilt)]
+    let ts = tilt.sin();
+    let tc = tilt.cos();
+    let lower_c = [-ts * FINGER_LOWER_LEN / 2.0, FINGER_UPPER_LEN + tc * FINGER_LOWER_LEN / 2.0];
+    [
+        ([0.0, FINGER_UPPER_LEN / 2.0], [FINGER_THICKNESS / 2.0, FINGER_UPPER_LEN / 2.0], 0.0),
+        (lower_c, [FINGER_THICKNESS / 2.0, FINGER_LOWER_LEN / 2.0], tilt),
+    ]
+}
+
+/// The finger frame in the body frame: pivot position and rotation (outward by the opening,
+/// `0` closed .. `pi/8` open).
+pub fn finger_frame(side: f32, opening_rad: f32) -> ([f32; 2], f32) {
+    ([FINGER_PIVOT_XY[0] * side, FINGER_PIVOT_XY[1]], -side * opening_rad)
+}
+
+/// One finger's two boxes in the body frame.
+pub fn finger_boxes(side: f32, opening_rad: f32) -> [FingerBox; 2] {
+    let (pivot, rot) = finger_frame(side, opening_rad);
+    let (s, c) = rot.sin_cos();
+    finger_local_boxes(side)
+        .map(|(p, half, a)| ([pivot[0] + c * p[0] - s * p[1], pivot[1] + s * p[0] + c * p[1]], half, a + rot))
 }

@@ -8,7 +8,7 @@
 //! X-MAGICAL's pupils also lag the body's rotation, which is not reproduced.
 
 use crate::colour::{self, Rgb};
-use crate::config::DebrisShape;
+use crate::config::{Colour, DebrisShape};
 use crate::embodiment::{self, EmbodimentSpec};
 use crate::error::{EnvError, Result};
 use crate::layout::EpisodeInit;
@@ -52,6 +52,8 @@ pub struct Renderer {
     /// Unit circle for the robot disc and circle debris, and a coarser one for eyes.
     unit_circle: Vec<[f32; 2]>,
     unit_eye: Vec<[f32; 2]>,
+    /// The static layer (background, floor, goal) for one goal colour, as RGBA.
+    background: Option<(Colour, Vec<u8>)>,
 }
 
 fn unit_polygon(segments: usize) -> Vec<[f32; 2]> {
@@ -91,7 +93,16 @@ impl Renderer {
         });
         let inradii: [f32; 6] = std::array::from_fn(|i| inradius(DebrisShape::ALL[i]));
         let unit_eye = unit_polygon(((size as usize) / 16).clamp(8, EYE_SEGMENTS));
-        Ok(Self { size, pixmap, builder: Some(PathBuilder::new()), outlines, inradii, unit_circle, unit_eye })
+        Ok(Self {
+            size,
+            pixmap,
+            builder: Some(PathBuilder::new()),
+            outlines,
+            inradii,
+            unit_circle,
+            unit_eye,
+            background: None,
+        })
     }
 
     /// The frame size in pixels.
@@ -128,8 +139,24 @@ impl Renderer {
         for (c, inset) in [(outline, 0.0), (fill, w)] {
             let (hx, hy) = ((half[0] - inset).max(0.0), (half[1] - inset).max(0.0));
             let corners = [[-hx, -hy], [hx, -hy], [hx, hy], [-hx, hy]];
-            self.fill(c, &mut corners.iter().map(|&p| place(pose, p, 1.0)));
+            let at = Placer::new(pose);
+            self.fill(c, &mut corners.iter().map(|&p| at.place(p, 1.0)));
         }
+    }
+
+    /// Background, floor and goal zone.
+    fn draw_static(&mut self, goal_colour: Colour, w: f32) {
+        // The floor is drawn over the whole frame and the margin outside it repainted as four
+        // strips, so each pixel is written about once.
+        let fl = colour::FLOOR;
+        self.pixmap.fill(tiny_skia::Color::from_rgba8(fl[0], fl[1], fl[2], 255));
+        let (a, m) = (ARENA_HALF, VIEW_HALF);
+        self.frame_strips(colour::BACKGROUND, a, m);
+        self.frame_strips(colour::FLOOR_OUTLINE, a - 0.5 * w, a);
+        let (gf, go) = colour::goal(goal_colour);
+        let gy = (GOAL_XYXY[1] + ARENA_HALF) / 2.0;
+        let goal_pose = Pose2 { xy: [0.0, gy], angle_rad: 0.0 };
+        self.rect(goal_pose, [ARENA_HALF, (ARENA_HALF - GOAL_XYXY[1]) / 2.0], gf, go, w);
     }
 
     /// Paints the band between the squares of half-width `inner` and `outer` around the origin.
@@ -167,20 +194,13 @@ impl Renderer {
         }
         let w_px = ((self.size as f32 / 192.0).round()).max(1.0);
         let w = w_px * 2.0 * VIEW_HALF / self.size as f32;
-        let bg = colour::BACKGROUND;
-        // The floor is drawn over the whole frame and the margin outside it repainted as four
-        // strips, so each pixel is written about once.
-        let fl = colour::FLOOR;
-        self.pixmap.fill(tiny_skia::Color::from_rgba8(fl[0], fl[1], fl[2], 255));
-        let (a, m) = (ARENA_HALF, VIEW_HALF);
-        let line = 0.5 * w;
-        self.frame_strips(bg, a, m);
-        self.frame_strips(colour::FLOOR_OUTLINE, a - line, a);
-
-        let (gf, go) = colour::goal(init.goal_colour);
-        let gy = (GOAL_XYXY[1] + ARENA_HALF) / 2.0;
-        let goal_pose = Pose2 { xy: [0.0, gy], angle_rad: 0.0 };
-        self.rect(goal_pose, [ARENA_HALF, (ARENA_HALF - GOAL_XYXY[1]) / 2.0], gf, go, w);
+        // Floor and goal do not move within an episode: draw them once per goal colour and copy.
+        if self.background.as_ref().map(|b| b.0) != Some(init.goal_colour) {
+            self.draw_static(init.goal_colour, w);
+            self.background = Some((init.goal_colour, self.pixmap.data().to_vec()));
+        } else if let Some((_, bg)) = &self.background {
+            self.pixmap.data_mut().copy_from_slice(bg);
+        }
 
         for (i, d) in init.debris.iter().enumerate() {
             let pose = world.debris_pose(i);
@@ -189,16 +209,18 @@ impl Renderer {
             let scale_in = ((self.inradii[k] - w) / self.inradii[k]).max(0.0);
             let outline = std::mem::take(&mut self.outlines[k]);
             for (c, s) in [(line, 1.0), (fill, scale_in)] {
-                self.fill(c, &mut outline.iter().map(|&p| place(pose, p, s)));
+                let at = Placer::new(pose);
+                self.fill(c, &mut outline.iter().map(|&p| at.place(p, s)));
             }
             self.outlines[k] = outline;
         }
 
         let robot = world.robot_pose();
+        let at_robot = Placer::new(robot);
         if emb.has_fingers {
             for side in [1.0f32, -1.0] {
                 for (c, half, a) in embodiment::finger_boxes(side, world.finger_opening_rad()) {
-                    let centre = place(robot, c, 1.0);
+                    let centre = at_robot.place(c, 1.0);
                     let pose = Pose2 { xy: centre, angle_rad: robot.angle_rad + a };
                     self.rect(pose, half, colour::ROBOT, colour::ROBOT_OUTLINE, w * 0.6);
                 }
@@ -210,10 +232,10 @@ impl Renderer {
             self.rect(robot, emb.half_extents, colour::ROBOT, colour::ROBOT_OUTLINE, w);
         }
         for side in [1.0f32, -1.0] {
-            let eye = place(robot, [side * emb.eye_xy[0], emb.eye_xy[1]], 1.0);
+            let eye = at_robot.place([side * emb.eye_xy[0], emb.eye_xy[1]], 1.0);
             self.disc(eye, embodiment::EYE_RADIUS, true, colour::EYE);
             let look = embodiment::EYE_RADIUS - embodiment::PUPIL_RADIUS;
-            let pupil = place(robot, [side * emb.eye_xy[0], emb.eye_xy[1] + 0.6 * look], 1.0);
+            let pupil = at_robot.place([side * emb.eye_xy[0], emb.eye_xy[1] + 0.6 * look], 1.0);
             self.disc(pupil, embodiment::PUPIL_RADIUS, true, colour::PUPIL);
         }
 
@@ -239,9 +261,23 @@ fn rgba_to_rgb(src: &[u8], dst: &mut [u8]) {
     }
 }
 
-/// A body-frame point scaled by `s` about the body origin, placed at `pose`.
-fn place(pose: Pose2, p: [f32; 2], s: f32) -> [f32; 2] {
-    let (sn, c) = pose.angle_rad.sin_cos();
-    let (x, y) = (p[0] * s, p[1] * s);
-    [pose.xy[0] + c * x - sn * y, pose.xy[1] + sn * x + c * y]
+/// A pose with its rotation precomputed, to place many body-frame points.
+#[derive(Clone, Copy)]
+struct Placer {
+    xy: [f32; 2],
+    sin: f32,
+    cos: f32,
+}
+
+impl Placer {
+    fn new(pose: Pose2) -> Self {
+        let (sin, cos) = pose.angle_rad.sin_cos();
+        Self { xy: pose.xy, sin, cos }
+    }
+
+    /// A body-frame point scaled by `s` about the body origin, in the world frame.
+    fn place(self, p: [f32; 2], s: f32) -> [f32; 2] {
+        let (x, y) = (p[0] * s, p[1] * s);
+        [self.xy[0] + self.cos * x - self.sin * y, self.xy[1] + self.sin * x + self.cos * y]
+    }
 }

@@ -68,7 +68,7 @@ pub struct World {
     phys: PhysicsWorld,
     emb: EmbodimentSpec,
     robot: RigidBodyHandle,
-    /// Gripper: [right upper, right lower, left upper, left lower].
+    /// Gripper: [right, left], each a compound of upper arm and forearm in the finger frame.
     finger_colliders: Vec<ColliderHandle>,
     finger_opening_rad: f32,
     finger_rate: f32,
@@ -97,8 +97,15 @@ fn collider_for(shape: DebrisShape) -> ColliderBuilder {
     }
 }
 
-fn finger_pose(b: ([f32; 2], [f32; 2], f32)) -> Pose {
-    Pose::new(Vector::new(b.0[0], b.0[1]), b.2)
+fn finger_pose(side: f32, opening_rad: f32) -> Pose {
+    let (pivot, rot) = embodiment::finger_frame(side, opening_rad);
+    Pose::new(Vector::new(pivot[0], pivot[1]), rot)
+}
+
+fn finger_shape(side: f32) -> SharedShape {
+    let parts = embodiment::finger_local_boxes(side)
+        .map(|(c, half, a)| (Pose::new(Vector::new(c[0], c[1]), a), SharedShape::cuboid(half[0], half[1])));
+    SharedShape::compound(parts.to_vec())
 }
 
 impl World {
@@ -149,16 +156,14 @@ impl World {
         let mut finger_colliders = Vec::new();
         if emb.has_fingers {
             for side in [1.0f32, -1.0] {
-                for b in embodiment::finger_boxes(side, embodiment::FINGER_OPEN_RAD) {
-                    let c = ColliderBuilder::cuboid(b.1[0], b.1[1])
-                        .position(finger_pose(b))
-                        .density(0.0)
-                        .friction(FINGER_FRICTION)
-                        .friction_combine_rule(CoefficientCombineRule::Multiply)
-                        .restitution(0.0)
-                        .collision_groups(robot_groups);
-                    finger_colliders.push(phys.colliders.insert_with_parent(c, robot, &mut phys.bodies));
-                }
+                let c = ColliderBuilder::new(finger_shape(side))
+                    .position(finger_pose(side, embodiment::FINGER_OPEN_RAD))
+                    .density(0.0)
+                    .friction(FINGER_FRICTION)
+                    .friction_combine_rule(CoefficientCombineRule::Multiply)
+                    .restitution(0.0)
+                    .collision_groups(robot_groups);
+                finger_colliders.push(phys.colliders.insert_with_parent(c, robot, &mut phys.bodies));
             }
         }
 
@@ -256,21 +261,15 @@ impl World {
         if !moved {
             return;
         }
-        let mut k = 0;
-        for side in [1.0f32, -1.0] {
-            for b in embodiment::finger_boxes(side, self.finger_opening_rad) {
-                let h = self.finger_colliders[k];
-                if let Some(c) = self.phys.colliders.get_mut(h) {
-                    c.set_position_wrt_parent(finger_pose(b));
-                }
-                k += 1;
+        for (&h, side) in self.finger_colliders.iter().zip([1.0f32, -1.0]) {
+            if let Some(c) = self.phys.colliders.get_mut(h) {
+                c.set_position_wrt_parent(finger_pose(side, self.finger_opening_rad));
             }
         }
     }
 
     fn fingers_touch_debris(&self) -> bool {
-        // Only the forearms (the inner, gripping faces) stall the motor.
-        self.finger_colliders.iter().skip(1).step_by(2).any(|&f| {
+        self.finger_colliders.iter().any(|&f| {
             self.phys.narrow_phase.contact_pairs_with(f).any(|p| {
                 p.has_any_active_contact()
                     && self.debris_colliders.iter().any(|&d| d == p.collider1 || d == p.collider2)
