@@ -26,6 +26,7 @@ mod config;
 mod embodiment;
 mod env;
 mod error;
+mod experts;
 mod layout;
 mod observation;
 mod render;
@@ -42,6 +43,7 @@ pub use config::{Colour, DebrisShape, Embodiment, EnvConfig, Layout, RewardKind,
 pub use embodiment::EmbodimentSpec;
 pub use env::{StepOutcome, SweepToGoalEnv};
 pub use error::{EnvError, Result};
+pub use experts::{Expert, ExpertConfig};
 pub use layout::{DebrisInit, EpisodeInit};
 pub use render::Renderer;
 pub use rng::EnvRng;

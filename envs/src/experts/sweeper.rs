@@ -1,0 +1,359 @@
+//! The expert: a small state machine over motion primitives.
+
+use super::controller::{bearing, drive_to, segment_clear, turn_towards, wrap};
+use crate::config::Embodiment;
+use crate::env::SweepToGoalEnv;
+use crate::rng::EnvRng;
+use crate::world::Pose2;
+use serde::{Deserialize, Serialize};
+
+/// How an expert varies its demonstrations.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct ExpertConfig {
+    /// Seed of the expert's own random stream (independent of the environment's).
+    pub seed: u64,
+    /// Amplitude of the uniform noise added to every drive command (the turn command gets the
+    /// equivalent in yaw rate, 1/20 of it).
+    pub action_noise: f32,
+    /// Range of the per-episode speed scale (fraction of full speed).
+    pub speed_range: [f32; 2],
+    /// Random extra cost (world units) when choosing the next debris, so the order varies.
+    pub order_noise: f32,
+    /// Range of the random extra clearance (world units) when stopping below a debris.
+    pub clearance_jitter: f32,
+}
+
+impl Default for ExpertConfig {
+    fn default() -> Self {
+        Self { seed: 0, action_noise: 0.1, speed_range: [0.9, 1.0], order_noise: 0.3, clearance_jitter: 0.04 }
+    }
+}
+
+impl ExpertConfig {
+    /// No randomness: full speed, nearest debris first, no noise.
+    pub fn deterministic() -> Self {
+        Self { seed: 0, action_noise: 0.0, speed_range: [1.0, 1.0], order_noise: 0.0, clearance_jitter: 0.0 }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Phase {
+    Choose,
+    Approach { aim: [f32; 2], via: Option<[f32; 2]> },
+    Face { aim: [f32; 2], last_angle: f32, stalled: u32 },
+    Push { aim_x: f32, grasped: bool },
+    Release { steps: u32 },
+    Retreat { until_y: f32, steps: u32 },
+}
+
+/// A scripted demonstrator for any embodiment. Call [`Expert::reset`] after every environment
+/// reset and [`Expert::act`] before every step.
+#[derive(Debug, Clone)]
+pub struct Expert {
+    cfg: ExpertConfig,
+    rng: EnvRng,
+    speed: f32,
+    clearance: f32,
+    phase: Phase,
+    /// The debris being pushed (all remaining ones for the long stick's sweep).
+    target: Option<usize>,
+}
+
+/// Geometry the expert plans with.
+struct Body {
+    /// Half-width of the pushing face (the claw's inner half-gap for the gripper).
+    half_face: f32,
+    /// Distance from the robot's centre to a pushed debris' centre.
+    front: f32,
+    /// Farthest point of the robot from its centre (what sweeps around when it turns).
+    reach: f32,
+}
+
+fn body_of(env: &SweepToGoalEnv) -> Body {
+    let e = env.embodiment();
+    match e.embodiment {
+        Embodiment::Gripper => Body { half_face: 0.07, front: 0.31, reach: 0.38 },
+        _ => Body { half_face: e.half_extents[0], front: e.half_extents[1] + 0.11, reach: e.half_extents[0] },
+    }
+}
+
+/// Largest |x| at which the robot can turn in place without touching a wall.
+fn x_limit(body: &Body) -> f32 {
+    (crate::world::ARENA_HALF - body.reach - 0.03).max(0.0)
+}
+
+/// Robot-frame coordinates of a world point: (lateral, forward).
+fn local(robot: Pose2, p: [f32; 2]) -> [f32; 2] {
+    let (s, c) = robot.angle_rad.sin_cos();
+    let (dx, dy) = (p[0] - robot.xy[0], p[1] - robot.xy[1]);
+    [c * dx + s * dy, -s * dx + c * dy]
+}
+
+impl Expert {
+    /// A new expert.
+    pub fn new(cfg: ExpertConfig) -> Self {
+        let mut e =
+            Self { cfg, rng: EnvRng::seed(cfg.seed), speed: 1.0, clearance: 0.0, phase: Phase::Choose, target: None };
+        e.reset();
+        e
+    }
+
+    /// Starts a new demonstration: draws this episode's pace and offsets.
+    pub fn reset(&mut self) {
+        let [lo, hi] = self.cfg.speed_range;
+        self.speed = self.rng.uniform(lo, hi.max(lo) + f32::EPSILON).min(hi.max(lo));
+        self.clearance = self.rng.uniform(0.0, self.cfg.clearance_jitter + f32::EPSILON);
+        self.phase = Phase::Choose;
+        self.target = None;
+    }
+
+    fn remaining(env: &SweepToGoalEnv) -> impl Iterator<Item = usize> + '_ {
+        (0..env.spec().num_debris).filter(move |&i| env.episode().debris[i].is_target && !env.debris_in_goal(i))
+    }
+
+    /// The current phase, for debugging and tests.
+    pub fn phase_name(&self) -> String {
+        format!("{:?} target {:?}", self.phase, self.target)
+    }
+
+    /// The action for the current state, written into `out` (length `spec().action_dim`).
+    pub fn act(&mut self, env: &SweepToGoalEnv, out: &mut [f32]) {
+        let robot = env.robot_pose();
+        let body = body_of(env);
+        let long = env.config().embodiment == Embodiment::LongStick;
+        let max_speed = 0.8 * self.speed;
+        let stand_off = body.front + 0.12 + self.clearance;
+        let mut drive = [0.0f32, 0.0];
+        let mut grip = -1.0f32;
+        // At most a few phase changes per step; each arm either acts or moves on.
+        for _ in 0..4 {
+            match self.phase {
+                Phase::Choose => {
+                    let rem: Vec<usize> = Self::remaining(env).collect();
+                    if rem.is_empty() {
+                        drive = [0.0, 0.0];
+                        break;
+                    }
+                    let aim = if long {
+                        self.target = None;
+                        sweep_aim(env, &rem, robot, stand_off)
+                    } else {
+                        let mut best = (f32::INFINITY, rem[0]);
+                        for &i in &rem {
+                            let d = env.debris_pose(i).xy;
+                            let (dx, dy) = (d[0] - robot.xy[0], d[1] - stand_off - robot.xy[1]);
+                            let cost =
+                                (dx * dx + dy * dy).sqrt() + self.rng.uniform(0.0, self.cfg.order_noise + f32::EPSILON);
+                            if cost < best.0 {
+                                best = (cost, i);
+                            }
+                        }
+                        self.target = Some(best.1);
+                        let d = env.debris_pose(best.1).xy;
+                        [d[0].clamp(-x_limit(&body), x_limit(&body)), d[1] - stand_off]
+                    };
+                    let via = self.lane_waypoint(env, robot, aim, &body, &rem);
+                    self.phase = Phase::Approach { aim, via };
+                }
+                Phase::Approach { aim, via } => {
+                    // Keep the aim on the (possibly nudged) debris.
+                    let aim = match self.target {
+                        Some(t) => {
+                            let d = env.debris_pose(t).xy;
+                            [d[0].clamp(-x_limit(&body), x_limit(&body)), d[1] - stand_off]
+                        }
+                        None => aim,
+                    };
+                    if let Some(v) = via {
+                        let (a, dist) = drive_to(robot, v, max_speed, !long);
+                        if dist < 0.1 {
+                            self.phase = Phase::Approach { aim, via: None };
+                            continue;
+                        }
+                        drive = a;
+                        break;
+                    }
+                    // Sticks: push straight away once the debris sits on the face and the robot
+                    // roughly faces the goal, instead of stopping to square up.
+                    if let Some(t) = self.target.filter(|_| env.config().embodiment != Embodiment::Gripper) {
+                        let l = local(robot, env.debris_pose(t).xy);
+                        let facing = wrap(-robot.angle_rad).abs() < 0.7;
+                        if facing && l[1] > 0.0 && l[1] < body.front + 0.3 && l[0].abs() < body.half_face * 0.8 {
+                            self.phase = Phase::Push { aim_x: aim[0], grasped: false };
+                            continue;
+                        }
+                    }
+                    let (a, dist) = drive_to(robot, aim, max_speed, !long);
+                    // Close enough, or close and badly oriented: turn in place and push from here.
+                    if dist < 0.06 || (dist < 0.15 && a[0].abs() < 0.05) {
+                        self.phase = Phase::Face { aim, last_angle: robot.angle_rad, stalled: 0 };
+                        continue;
+                    }
+                    drive = a;
+                    break;
+                }
+                Phase::Face { aim, last_angle, stalled } => {
+                    let err = wrap(-robot.angle_rad);
+                    // Pushing steers as it goes: start once roughly facing the goal.
+                    let ready = if env.config().embodiment == Embodiment::Gripper { 0.1 } else { 0.3 };
+                    if err.abs() < ready {
+                        self.phase = Phase::Push { aim_x: aim[0], grasped: false };
+                        continue;
+                    }
+                    // Blocked while turning (a debris or the wall): back off and plan again.
+                    let stalled = if wrap(robot.angle_rad - last_angle).abs() < 0.03 { stalled + 1 } else { 0 };
+                    if stalled >= 3 {
+                        self.phase = Phase::Retreat { until_y: f32::NEG_INFINITY, steps: 2 };
+                        continue;
+                    }
+                    drive = [0.0, turn_towards(err)];
+                    self.phase = Phase::Face { aim, last_angle: robot.angle_rad, stalled };
+                    break;
+                }
+                Phase::Push { aim_x, grasped } => {
+                    let rem: Vec<usize> = Self::remaining(env).collect();
+                    let done = match self.target {
+                        Some(t) => !rem.contains(&t),
+                        None => rem.is_empty() || robot.xy[1] > 0.75,
+                    };
+                    if done {
+                        let until_y = self.lane_y(env, &rem, &body, stand_off);
+                        self.phase =
+                            if grasped { Phase::Release { steps: 2 } } else { Phase::Retreat { until_y, steps: 12 } };
+                        continue;
+                    }
+                    let (x, grasped) = match self.target {
+                        Some(t) => {
+                            let d = env.debris_pose(t).xy;
+                            let l = local(robot, d);
+                            // A debris against a side wall is pushed from the side the robot can reach.
+                            let wall_slack = (d[0].abs() - x_limit(&body)).max(0.0) + 0.05;
+                            let lost =
+                                l[1] < 0.0 || l[0].abs() > body.half_face + wall_slack || l[1] > body.front + 0.35;
+                            if lost && !grasped {
+                                self.phase = Phase::Choose;
+                                continue;
+                            }
+                            let in_claw = env.config().embodiment == Embodiment::Gripper
+                                && (0.18..0.42).contains(&l[1])
+                                && l[0].abs() < 0.08;
+                            (d[0], grasped || in_claw)
+                        }
+                        None => (aim_x, false),
+                    };
+                    if grasped {
+                        grip = 1.0;
+                    }
+                    let heading = bearing(x - robot.xy[0], 1.05 - robot.xy[1]);
+                    let err = wrap(heading - robot.angle_rad);
+                    drive = [max_speed * err.cos().max(0.0), turn_towards(err)];
+                    self.phase = Phase::Push { aim_x, grasped };
+                    break;
+                }
+                Phase::Release { steps } => {
+                    if steps == 0 {
+                        let rem: Vec<usize> = Self::remaining(env).collect();
+                        let until_y = self.lane_y(env, &rem, &body, stand_off);
+                        self.phase = Phase::Retreat { until_y, steps: 12 };
+                        continue;
+                    }
+                    drive = [0.0, 0.0];
+                    self.phase = Phase::Release { steps: steps - 1 };
+                    break;
+                }
+                Phase::Retreat { until_y, steps } => {
+                    let rem: Vec<usize> = Self::remaining(env).collect();
+                    let free = until_y.is_finite() && self.can_leave(env, robot, &body, &rem, stand_off);
+                    if steps == 0 || robot.xy[1] <= until_y || free {
+                        self.phase = Phase::Choose;
+                        continue;
+                    }
+                    // Straight back down the lane the pushed debris cleared.
+                    let err = wrap(-robot.angle_rad);
+                    drive = [-max_speed, turn_towards(err)];
+                    self.phase = Phase::Retreat { until_y, steps: steps - 1 };
+                    break;
+                }
+            }
+        }
+        let n = self.cfg.action_noise;
+        if n > 0.0 && drive != [0.0, 0.0] {
+            drive[0] += self.rng.uniform(-n, n);
+            // Turning saturates at |a1| = 1/16 (40 rad/s per unit, capped at 2.5 rad/s): the same
+            // noise in rad/s as on the drive in units of full speed is 1/20 of it.
+            drive[1] += self.rng.uniform(-n, n) / 20.0;
+        }
+        out[0] = drive[0].clamp(-1.0, 1.0);
+        out[1] = drive[1].clamp(-1.0, 1.0);
+        if out.len() > 2 {
+            out[2] = grip;
+        }
+    }
+
+    /// Whether the robot, backing out of a lane, can stop and head for some remaining debris:
+    /// it can turn in place without touching any, is no higher than the staging points, and has a
+    /// clear straight path to the staging point of at least one.
+    fn can_leave(&self, env: &SweepToGoalEnv, robot: Pose2, body: &Body, rem: &[usize], stand_off: f32) -> bool {
+        let r = body.reach + crate::shape::STAR_OUTER_RADIUS + 0.02;
+        let pts: Vec<[f32; 2]> = rem.iter().map(|&i| env.debris_pose(i).xy).collect();
+        let turn_clear = pts.iter().all(|d| (d[0] - robot.xy[0]).hypot(d[1] - robot.xy[1]) > r);
+        let lowest = pts.iter().map(|d| d[1]).fold(f32::INFINITY, f32::min);
+        if !turn_clear || robot.xy[1] > lowest - stand_off + 0.1 {
+            return false;
+        }
+        pts.iter().enumerate().any(|(k, d)| {
+            let aim = [d[0].clamp(-x_limit(body), x_limit(body)), d[1] - stand_off];
+            let others = pts.iter().enumerate().filter(|&(j, _)| j != k).map(|(_, p)| *p);
+            segment_clear(robot.xy, aim, others, r)
+        })
+    }
+
+    /// The height of the lane below the remaining debris in which the robot can move sideways
+    /// (and turn) without touching them.
+    fn lane_y(&self, env: &SweepToGoalEnv, rem: &[usize], body: &Body, stand_off: f32) -> f32 {
+        let lowest = rem.iter().map(|&i| env.debris_pose(i).xy[1]).fold(f32::INFINITY, f32::min);
+        if !lowest.is_finite() {
+            return f32::NEG_INFINITY;
+        }
+        let clear = (body.reach + crate::shape::STAR_OUTER_RADIUS + 0.04).max(stand_off);
+        (lowest - clear).max(-crate::world::ARENA_HALF + body.reach + 0.05)
+    }
+
+    /// Where to go first when the staging point is not straight ahead: into the lane below the
+    /// debris, level with the staging point.
+    fn lane_waypoint(
+        &self,
+        env: &SweepToGoalEnv,
+        robot: Pose2,
+        aim: [f32; 2],
+        body: &Body,
+        rem: &[usize],
+    ) -> Option<[f32; 2]> {
+        let others = rem.iter().filter(|&&i| Some(i) != self.target).map(|&i| env.debris_pose(i).xy);
+        let target = self.target.map(|t| env.debris_pose(t).xy);
+        // The target itself only blocks the last stretch if the robot comes from above it.
+        let blocked_by_target = target.is_some_and(|d| robot.xy[1] > d[1] - body.front);
+        let clear = segment_clear(robot.xy, aim, others, body.reach + 0.14)
+            && !(blocked_by_target && (robot.xy[0] - aim[0]).abs() < body.half_face + 0.3);
+        if (robot.xy[0] - aim[0]).abs() < 0.1 || clear {
+            return None;
+        }
+        let lane = self.lane_y(env, rem, body, aim[1]).min(aim[1]);
+        Some([aim[0], lane.min(robot.xy[1].max(lane))])
+    }
+}
+
+/// The long stick's staging point: under the lowest remaining debris, at the x closest to its
+/// own that keeps every remaining debris on the stick (or the middle of their span if none does).
+fn sweep_aim(env: &SweepToGoalEnv, rem: &[usize], robot: Pose2, stand_off: f32) -> [f32; 2] {
+    let half = env.embodiment().half_extents[0];
+    let xs: Vec<f32> = rem.iter().map(|&i| env.debris_pose(i).xy[0]).collect();
+    let ymin = rem.iter().map(|&i| env.debris_pose(i).xy[1]).fold(f32::INFINITY, f32::min);
+    let (lo_x, hi_x) = xs.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
+    let margin = 0.15;
+    let (lo, hi) = (hi_x - half + margin, lo_x + half - margin);
+    let x = if lo <= hi { robot.xy[0].clamp(lo, hi) } else { (lo_x + hi_x) / 2.0 };
+    let lim = crate::world::ARENA_HALF - half - 0.03;
+    [x.clamp(-lim, lim), ymin - stand_off]
+}
