@@ -123,7 +123,10 @@ impl Expert {
         let body = body_of(env);
         let long = env.config().embodiment == Embodiment::LongStick;
         let max_speed = 0.8 * self.speed;
-        let stand_off = body.front + 0.12 + self.clearance;
+        // The gripper squares up below the debris before pushing; its claw must clear the debris
+        // while it turns there.
+        let turn_room = if env.config().embodiment == Embodiment::Gripper { body.reach + 0.17 } else { 0.0 };
+        let stand_off = (body.front + 0.12).max(turn_room) + self.clearance;
         let mut drive = [0.0f32, 0.0];
         let mut grip = -1.0f32;
         // At most a few phase changes per step; each arm either acts or moves on.
@@ -153,7 +156,8 @@ impl Expert {
                         let d = env.debris_pose(best.1).xy;
                         [d[0].clamp(-x_limit(&body), x_limit(&body)), d[1] - stand_off]
                     };
-                    let via = self.lane_waypoint(env, robot, aim, &body, &rem);
+                    // The long stick cannot turn far anywhere near a wall: it only steers.
+                    let via = if long { None } else { self.lane_waypoint(env, robot, aim, &body, &rem) };
                     self.phase = Phase::Approach { aim, via };
                 }
                 Phase::Approach { aim, via } => {
@@ -184,7 +188,17 @@ impl Expert {
                             continue;
                         }
                     }
-                    let (a, dist) = drive_to(robot, aim, max_speed, !long);
+                    // From below, follow the vertical line through the staging point (pure
+                    // pursuit with a short look-ahead), so the robot arrives already facing up.
+                    let below = robot.xy[1] < aim[1] - 0.05;
+                    let (a, dist) = if below && !long {
+                        let dx = (aim[0] - robot.xy[0]).abs();
+                        let carrot = [aim[0], aim[1].min(robot.xy[1] + 0.2 + 0.5 * dx)];
+                        let (a, _) = drive_to(robot, carrot, max_speed, false);
+                        (a, (aim[0] - robot.xy[0]).hypot(aim[1] - robot.xy[1]))
+                    } else {
+                        drive_to(robot, aim, max_speed, !long)
+                    };
                     // Close enough, or close and badly oriented: turn in place and push from here.
                     if dist < 0.06 || (dist < 0.15 && a[0].abs() < 0.05) {
                         self.phase = Phase::Face { aim, last_angle: robot.angle_rad, stalled: 0 };
@@ -196,7 +210,7 @@ impl Expert {
                 Phase::Face { aim, last_angle, stalled } => {
                     let err = wrap(-robot.angle_rad);
                     // Pushing steers as it goes: start once roughly facing the goal.
-                    let ready = if env.config().embodiment == Embodiment::Gripper { 0.1 } else { 0.3 };
+                    let ready = if env.config().embodiment == Embodiment::Gripper { 0.2 } else { 0.3 };
                     if err.abs() < ready {
                         self.phase = Phase::Push { aim_x: aim[0], grasped: false };
                         continue;
@@ -215,12 +229,14 @@ impl Expert {
                     let rem: Vec<usize> = Self::remaining(env).collect();
                     let done = match self.target {
                         Some(t) => !rem.contains(&t),
-                        None => rem.is_empty() || robot.xy[1] > 0.75,
+                        // The sweep goes on until the row is in or the stick is against the
+                        // top wall (nothing moves any more).
+                        None => rem.is_empty() || (robot.xy[1] > 0.7 && env.robot_speed() < 0.05),
                     };
                     if done {
                         let until_y = self.lane_y(env, &rem, &body, stand_off);
                         self.phase =
-                            if grasped { Phase::Release { steps: 2 } } else { Phase::Retreat { until_y, steps: 12 } };
+                            if grasped { Phase::Release { steps: 1 } } else { Phase::Retreat { until_y, steps: 12 } };
                         continue;
                     }
                     let (x, grasped) = match self.target {
@@ -247,7 +263,9 @@ impl Expert {
                     }
                     let heading = bearing(x - robot.xy[0], 1.05 - robot.xy[1]);
                     let err = wrap(heading - robot.angle_rad);
-                    drive = [max_speed * err.cos().max(0.0), turn_towards(err)];
+                    // An off-centre load twists the long stick: slow down until it is square again.
+                    let k = if long { 6 } else { 1 };
+                    drive = [max_speed * err.cos().max(0.0).powi(k), turn_towards(err)];
                     self.phase = Phase::Push { aim_x, grasped };
                     break;
                 }
@@ -264,7 +282,7 @@ impl Expert {
                 }
                 Phase::Retreat { until_y, steps } => {
                     let rem: Vec<usize> = Self::remaining(env).collect();
-                    let free = until_y.is_finite() && self.can_leave(env, robot, &body, &rem, stand_off);
+                    let free = !long && until_y.is_finite() && self.can_leave(env, robot, &body, &rem, stand_off);
                     if steps == 0 || robot.xy[1] <= until_y || free {
                         self.phase = Phase::Choose;
                         continue;
@@ -295,17 +313,19 @@ impl Expert {
     /// it can turn in place without touching any, is no higher than the staging points, and has a
     /// clear straight path to the staging point of at least one.
     fn can_leave(&self, env: &SweepToGoalEnv, robot: Pose2, body: &Body, rem: &[usize], stand_off: f32) -> bool {
-        let r = body.reach + crate::shape::STAR_OUTER_RADIUS + 0.02;
         let pts: Vec<[f32; 2]> = rem.iter().map(|&i| env.debris_pose(i).xy).collect();
-        let turn_clear = pts.iter().all(|d| (d[0] - robot.xy[0]).hypot(d[1] - robot.xy[1]) > r);
         let lowest = pts.iter().map(|d| d[1]).fold(f32::INFINITY, f32::min);
-        if !turn_clear || robot.xy[1] > lowest - stand_off + 0.1 {
+        if robot.xy[1] > lowest - stand_off + 0.3 {
             return false;
         }
+        let r = body.reach + crate::shape::STAR_OUTER_RADIUS;
         pts.iter().enumerate().any(|(k, d)| {
             let aim = [d[0].clamp(-x_limit(body), x_limit(body)), d[1] - stand_off];
-            let others = pts.iter().enumerate().filter(|&(j, _)| j != k).map(|(_, p)| *p);
-            segment_clear(robot.xy, aim, others, r)
+            let others = || pts.iter().enumerate().filter(move |&(j, _)| j != k).map(|(_, p)| *p);
+            match v_vertex(robot.xy, aim) {
+                Some(v) => segment_clear(robot.xy, v, pts.iter().copied(), r) && segment_clear(v, aim, others(), r),
+                None => segment_clear(robot.xy, aim, others(), r),
+            }
         })
     }
 
@@ -330,18 +350,34 @@ impl Expert {
         body: &Body,
         rem: &[usize],
     ) -> Option<[f32; 2]> {
-        let others = rem.iter().filter(|&&i| Some(i) != self.target).map(|&i| env.debris_pose(i).xy);
-        let target = self.target.map(|t| env.debris_pose(t).xy);
-        // The target itself only blocks the last stretch if the robot comes from above it.
-        let blocked_by_target = target.is_some_and(|d| robot.xy[1] > d[1] - body.front);
-        let clear = segment_clear(robot.xy, aim, others, body.reach + 0.14)
-            && !(blocked_by_target && (robot.xy[0] - aim[0]).abs() < body.half_face + 0.3);
-        if (robot.xy[0] - aim[0]).abs() < 0.1 || clear {
+        let others: Vec<[f32; 2]> =
+            rem.iter().filter(|&&i| Some(i) != self.target).map(|&i| env.debris_pose(i).xy).collect();
+        let r = body.reach + crate::shape::STAR_OUTER_RADIUS;
+        let below = robot.xy[1] < aim[1] + 0.05;
+        if (robot.xy[0] - aim[0]).abs() < 0.1 || (below && segment_clear(robot.xy, aim, others.iter().copied(), r)) {
             return None;
         }
+        let v = v_vertex(robot.xy, aim)?;
+        let all: Vec<[f32; 2]> = rem.iter().map(|&i| env.debris_pose(i).xy).collect();
+        if segment_clear(robot.xy, v, all.iter().copied(), r) {
+            return Some(v);
+        }
+        // Fall back to the lane below every debris.
         let lane = self.lane_y(env, rem, body, aim[1]).min(aim[1]);
         Some([aim[0], lane.min(robot.xy[1].max(lane))])
     }
+}
+
+/// The bottom of a V-shaped path from `from` (backing down) to `aim` (driving up), so the robot
+/// changes lanes turning by about 80 degrees once instead of 90 twice. None when no lane change.
+fn v_vertex(from: [f32; 2], aim: [f32; 2]) -> Option<[f32; 2]> {
+    let dx = aim[0] - from[0];
+    if dx.abs() < 0.1 {
+        return None;
+    }
+    // Each leg leans at most 40 degrees from vertical.
+    let depth = (dx.abs() / 2.0 / 40f32.to_radians().tan()).max(0.2);
+    Some([from[0] + dx / 2.0, (aim[1] - depth).max(-crate::world::ARENA_HALF + 0.35)])
 }
 
 /// The long stick's staging point: under the lowest remaining debris, at the x closest to its
@@ -353,7 +389,10 @@ fn sweep_aim(env: &SweepToGoalEnv, rem: &[usize], robot: Pose2, stand_off: f32) 
     let (lo_x, hi_x) = xs.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
     let margin = 0.15;
     let (lo, hi) = (hi_x - half + margin, lo_x + half - margin);
-    let x = if lo <= hi { robot.xy[0].clamp(lo, hi) } else { (lo_x + hi_x) / 2.0 };
+    // Load the stick as evenly as the walls allow: centre on the debris, within the coverage range.
+    let _ = robot;
+    let centre = xs.iter().sum::<f32>() / xs.len() as f32;
+    let x = if lo <= hi { centre.clamp(lo, hi) } else { (lo_x + hi_x) / 2.0 };
     let lim = crate::world::ARENA_HALF - half - 0.03;
     [x.clamp(-lim, lim), ymin - stand_off]
 }
