@@ -80,3 +80,128 @@ pub(crate) fn masked_mean(h: &Tensor, node_mask: &Tensor) -> Result<Tensor> {
     let summed = h.broadcast_mul(&node_mask.unsqueeze(2)?)?.sum(1)?; // (b, d)
     Ok(summed.broadcast_div(&counts)?)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{DType, Device};
+    use candle_nn::VarMap;
+    use proptest::prelude::*;
+
+    fn net(concat: bool) -> (VarMap, GraphTransformer) {
+        let cfg = GraphTransformerConfig {
+            layers: 2,
+            heads: 2,
+            head_dim: 3,
+            concat,
+            root_weight: true,
+            edge_dim: 1,
+            embedding_dim: 4,
+        };
+        let varmap = VarMap::new();
+        let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+        let net = GraphTransformer::new(&cfg, 5, vb).unwrap();
+        (varmap, net)
+    }
+
+    /// One graph of `n` nodes: features (1, n, 5), distances between centres (1, n, n, 1).
+    fn graph(x: &[f32], xy: &[(f32, f32)], order: &[usize]) -> (Tensor, Tensor, Tensor) {
+        let n = order.len();
+        let feats: Vec<f32> = order
+            .iter()
+            .flat_map(|&k| x[k * 5..k * 5 + 5].to_vec())
+            .collect();
+        let mut dist = vec![0f32; n * n];
+        for (i, &a) in order.iter().enumerate() {
+            for (j, &b) in order.iter().enumerate() {
+                dist[i * n + j] = (xy[a].0 - xy[b].0).hypot(xy[a].1 - xy[b].1);
+            }
+        }
+        let dev = &Device::Cpu;
+        (
+            Tensor::from_vec(feats, (1, n, 5), dev).unwrap(),
+            Tensor::from_vec(dist, (1, n, n, 1), dev).unwrap(),
+            Tensor::ones((1, n), DType::F32, dev).unwrap(),
+        )
+    }
+
+    fn inputs() -> impl Strategy<Value = (Vec<f32>, Vec<(f32, f32)>, Vec<usize>)> {
+        (1usize..7).prop_flat_map(|n| {
+            (
+                prop::collection::vec(-2f32..2f32, n * 5),
+                prop::collection::vec((0f32..1f32, 0f32..1f32), n),
+                Just((0..n).collect::<Vec<_>>()).prop_shuffle(),
+            )
+        })
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(48))]
+
+        #[test]
+        fn permuting_nodes_leaves_the_graph_embedding_unchanged(
+            (x, xy, perm) in inputs(), concat in any::<bool>()
+        ) {
+            let (_vm, net) = net(concat);
+            let identity: Vec<usize> = (0..perm.len()).collect();
+            let (a, ea, ma) = graph(&x, &xy, &identity);
+            let (b, eb, mb) = graph(&x, &xy, &perm);
+            let za = net.forward(&a, &ea, &ma).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            let zb = net.forward(&b, &eb, &mb).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            for (p, q) in za.iter().zip(&zb) {
+                prop_assert!((p - q).abs() <= 1e-5 * p.abs().max(1.0), "{za:?} vs {zb:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn padding_nodes_do_not_change_a_graph_embedding() {
+        // the same 2-node graph alone and padded to 4 nodes next to a 4-node graph
+        let (_vm, net) = net(true);
+        let dev = &Device::Cpu;
+        let x: Vec<f32> = (0..20).map(|i| (i as f32 * 0.37).sin()).collect();
+        let xy = [(0.1, 0.2), (0.7, 0.4), (0.3, 0.9), (0.5, 0.5)];
+        let (a, ea, ma) = graph(&x, &xy, &[0, 1]);
+        let alone = net.forward(&a, &ea, &ma).unwrap();
+        let (big, ebig, _) = graph(&x, &xy, &[0, 1, 2, 3]);
+        let small_padded =
+            Tensor::cat(&[&a, &Tensor::full(7f32, (1, 2, 5), dev).unwrap()], 1).unwrap();
+        let mut e_small = vec![0f32; 16];
+        let ea_v = ea.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        for i in 0..2 {
+            for j in 0..2 {
+                e_small[i * 4 + j] = ea_v[i * 2 + j];
+            }
+        }
+        e_small[3] = 5.0; // junk on a padding edge must be ignored
+        let e_small = Tensor::from_vec(e_small, (1, 4, 4, 1), dev).unwrap();
+        let x2 = Tensor::cat(&[&small_padded, &big], 0).unwrap();
+        let e2 = Tensor::cat(&[&e_small, &ebig], 0).unwrap();
+        let m2 = Tensor::from_vec(vec![1f32, 1., 0., 0., 1., 1., 1., 1.], (2, 4), dev).unwrap();
+        let both = net.forward(&x2, &e2, &m2).unwrap();
+        let d = (both.get(0).unwrap() - alone.get(0).unwrap())
+            .unwrap()
+            .abs()
+            .unwrap();
+        assert!(d.max(0).unwrap().to_scalar::<f32>().unwrap() < 1e-6);
+    }
+
+    #[test]
+    fn empty_graphs_and_wrong_shapes_are_errors() {
+        let (_vm, net) = net(false);
+        let dev = &Device::Cpu;
+        let x = Tensor::zeros((1, 2, 5), DType::F32, dev).unwrap();
+        let e = Tensor::zeros((1, 2, 2, 1), DType::F32, dev).unwrap();
+        let no_nodes = Tensor::zeros((1, 2), DType::F32, dev).unwrap();
+        assert!(matches!(
+            net.forward(&x, &e, &no_nodes),
+            Err(VirlError::InvalidInput(_))
+        ));
+        let bad_e = Tensor::zeros((1, 2, 3, 1), DType::F32, dev).unwrap();
+        let mask = Tensor::ones((1, 2), DType::F32, dev).unwrap();
+        assert!(matches!(
+            net.forward(&x, &bad_e, &mask),
+            Err(VirlError::InvalidInput(_))
+        ));
+    }
+}

@@ -164,3 +164,194 @@ impl Graphify {
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const H: usize = 6;
+    const W: usize = 8;
+
+    /// A frame whose pixel (r, c, ch) holds a distinct non-zero value.
+    fn frame() -> Vec<u8> {
+        (0..H * W * 3).map(|i| (i % 250 + 1) as u8).collect()
+    }
+
+    fn px(f: &[u8], r: usize, c: usize, ch: usize) -> f32 {
+        f32::from(f[(r * W + c) * 3 + ch]) / 255.0
+    }
+
+    fn ob(id: u32, class: ObjectClass, b: [f32; 4]) -> ObjectBox {
+        ObjectBox {
+            id,
+            class,
+            bbox_xyxy_px: b,
+        }
+    }
+
+    fn scene() -> Vec<ObjectBox> {
+        vec![
+            ob(0, ObjectClass::Agent, [0.0, 0.0, 2.0, 2.0]),
+            ob(1, ObjectClass::Debris, [3.0, 1.0, 5.0, 3.0]),
+            ob(2, ObjectClass::Goal, [4.5, 3.2, 8.0, 6.0]), // fractional: covers cols 4..8, rows 3..6
+        ]
+    }
+
+    #[test]
+    fn each_node_image_is_the_frame_masked_to_its_box() {
+        let f = frame();
+        let g = Graphify::new(0.0, 0)
+            .unwrap()
+            .frame(&f, H, W, &scene())
+            .unwrap();
+        assert_eq!(g.node_images.len(), 3 * 3 * H * W);
+        let spans = [((0, 2), (0, 2)), ((1, 3), (3, 5)), ((3, 6), (4, 8))];
+        for (k, ((r0, r1), (c0, c1))) in spans.into_iter().enumerate() {
+            for ch in 0..3 {
+                for r in 0..H {
+                    for c in 0..W {
+                        let got = g.node_images[((k * 3 + ch) * H + r) * W + c];
+                        let inside = (r0..r1).contains(&r) && (c0..c1).contains(&c);
+                        let want = if inside { px(&f, r, c, ch) } else { 0.0 };
+                        assert_eq!(got, want, "node {k} ch {ch} ({r}, {c})");
+                    }
+                }
+            }
+        }
+        assert!(g.detected.iter().all(|&d| d));
+    }
+
+    #[test]
+    fn target_is_the_union_of_non_agent_objects_and_excludes_the_agent() {
+        let f = frame();
+        // the debris overlaps the agent's box at (1, 1)..: agent pixels outside other boxes vanish
+        let boxes = vec![
+            ob(0, ObjectClass::Agent, [0.0, 0.0, 3.0, 3.0]),
+            ob(1, ObjectClass::Debris, [2.0, 2.0, 4.0, 4.0]),
+            ob(2, ObjectClass::Debris, [6.0, 0.0, 8.0, 1.0]),
+        ];
+        let g = Graphify::new(0.0, 0)
+            .unwrap()
+            .frame(&f, H, W, &boxes)
+            .unwrap();
+        for r in 0..H {
+            for c in 0..W {
+                let in_debris = ((2..4).contains(&r) && (2..4).contains(&c)) || (r == 0 && c >= 6);
+                for ch in 0..3 {
+                    let want = if in_debris { px(&f, r, c, ch) } else { 0.0 };
+                    assert_eq!(g.target[(ch * H + r) * W + c], want, "({r}, {c})");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn edges_are_complete_symmetric_normalised_centre_distances() {
+        let g = Graphify::new(0.0, 0)
+            .unwrap()
+            .frame(&frame(), H, W, &scene())
+            .unwrap();
+        let centres = [(1.0f32, 1.0f32), (4.0, 2.0), (6.25, 4.6)];
+        for i in 0..3 {
+            for j in 0..3 {
+                let want = if i == j {
+                    0.0
+                } else {
+                    let dx = (centres[i].0 - centres[j].0) / W as f32;
+                    let dy = (centres[i].1 - centres[j].1) / H as f32;
+                    (dx * dx + dy * dy).sqrt()
+                };
+                assert!((g.edge_attr[i * 3 + j] - want).abs() < 1e-6, "({i}, {j})");
+            }
+        }
+    }
+
+    #[test]
+    fn any_number_of_objects_and_boxes_outside_the_frame_are_handled() {
+        let f = frame();
+        let mut gf = Graphify::new(0.0, 0).unwrap();
+        for n in [1usize, 2, 7] {
+            let boxes: Vec<ObjectBox> = (0..n)
+                .map(|k| {
+                    ob(
+                        k as u32,
+                        ObjectClass::Debris,
+                        [k as f32, 0.0, k as f32 + 1.0, 1.0],
+                    )
+                })
+                .collect();
+            let g = gf.frame(&f, H, W, &boxes).unwrap();
+            assert_eq!(g.num_nodes(), n);
+            assert_eq!(g.edge_attr.len(), n * n);
+        }
+        let off = [
+            ob(0, ObjectClass::Debris, [-5.0, -5.0, -1.0, -1.0]),
+            ob(1, ObjectClass::Goal, [20.0, 2.0, 30.0, 3.0]),
+        ];
+        let g = gf.frame(&f, H, W, &off).unwrap();
+        assert!(g.node_images.iter().all(|&v| v == 0.0));
+    }
+
+    #[test]
+    fn bad_input_is_a_typed_error_not_a_panic() {
+        let f = frame();
+        let mut gf = Graphify::new(0.0, 0).unwrap();
+        let err = |r: Result<FrameGraph>| matches!(r, Err(VirlError::InvalidInput(_)));
+        assert!(err(gf.frame(&f[1..], H, W, &scene())));
+        assert!(err(gf.frame(&f, H, W, &[])));
+        assert!(err(gf.frame(&f, 0, 0, &scene())));
+        assert!(err(gf.frame(
+            &f,
+            H,
+            W,
+            &[ob(0, ObjectClass::Agent, [3.0, 0.0, 1.0, 2.0])]
+        )));
+        assert!(err(gf.frame(
+            &f,
+            H,
+            W,
+            &[ob(0, ObjectClass::Agent, [f32::NAN, 0.0, 1.0, 2.0])]
+        )));
+        assert!(matches!(
+            Graphify::new(1.5, 0),
+            Err(VirlError::InvalidInput(_))
+        ));
+    }
+
+    #[test]
+    fn missed_detections_zero_the_crop_and_its_edges_at_rate_p_reproducibly() {
+        let f = frame();
+        let boxes = scene();
+        let run = |seed| {
+            let mut gf = Graphify::new(0.3, seed).unwrap();
+            (0..400)
+                .map(|_| gf.frame(&f, H, W, &boxes).unwrap())
+                .collect::<Vec<_>>()
+        };
+        let graphs = run(11);
+        assert_eq!(graphs, run(11), "same seed, same draws");
+        assert_ne!(graphs, run(12));
+        let clean = Graphify::new(0.0, 0)
+            .unwrap()
+            .frame(&f, H, W, &boxes)
+            .unwrap();
+        let plane = 3 * H * W;
+        let mut missed = 0;
+        for g in &graphs {
+            assert_eq!(g.target, clean.target, "the target keeps the true boxes");
+            for k in 0..3 {
+                let img = &g.node_images[k * plane..(k + 1) * plane];
+                if g.detected[k] {
+                    assert_eq!(img, &clean.node_images[k * plane..(k + 1) * plane]);
+                } else {
+                    missed += 1;
+                    assert!(img.iter().all(|&v| v == 0.0));
+                    assert!((0..3)
+                        .all(|j| g.edge_attr[k * 3 + j] == 0.0 && g.edge_attr[j * 3 + k] == 0.0));
+                }
+            }
+        }
+        // 1200 draws at p = 0.3: mean 360, sd about 16
+        assert!((290..430).contains(&missed), "missed {missed}");
+    }
+}
