@@ -355,3 +355,30 @@ mod tests {
         assert!((290..430).contains(&missed), "missed {missed}");
     }
 }
+
+#[cfg(test)]
+mod determinism {
+    use super::*;
+
+    /// Pins the missed-detection stream: the same seed must drop the same objects on every
+    /// platform and after dependency updates (PCG64 via rand_pcg, one `f64` per object).
+    #[test]
+    fn missed_detection_draws_are_pinned_for_seed_2024() {
+        let frame = vec![7u8; 4 * 4 * 3];
+        let boxes: Vec<ObjectBox> = (0..4)
+            .map(|id| ObjectBox {
+                id,
+                class: ObjectClass::Debris,
+                bbox_xyxy_px: [0.0, 0.0, 2.0, 2.0],
+            })
+            .collect();
+        let mut g = Graphify::new(0.5, 2024).unwrap();
+        let pattern: String = (0..4)
+            .flat_map(|_| g.frame(&frame, 4, 4, &boxes).unwrap().detected)
+            .map(|d| if d { '1' } else { '0' })
+            .collect();
+        assert_eq!(pattern, PINNED);
+    }
+
+    const PINNED: &str = "0110000011100100";
+}

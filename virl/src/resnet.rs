@@ -128,7 +128,7 @@ pub(crate) fn max_pool_3x3_s2_p1(xs: &Tensor) -> candle_core::Result<Tensor> {
     out.ok_or_else(|| candle_core::Error::Msg("unreachable: empty pool".into()))
 }
 
-/// A ResNet of [`BasicBlock`]s in torchvision's layout, BatchNorm frozen (eval mode).
+/// A ResNet of basic blocks (two 3x3 convolutions and a residual) in torchvision's layout, BatchNorm frozen (eval mode).
 ///
 /// Input `(n, 3, h, w)` (XIRL feeds pixels scaled to `[0, 1]`, no mean/std); output
 /// `(n, feature_dim)`: global-average-pooled features, or `fc` logits when configured.

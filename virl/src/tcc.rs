@@ -126,3 +126,109 @@ impl TccLoss {
         Ok(loss)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::TccVariant;
+    use candle_core::Device;
+
+    fn inputs(b: usize, t: usize, d: usize, seed: u32) -> (Tensor, Tensor, Tensor) {
+        let dev = &Device::Cpu;
+        let v: Vec<f32> = (0..b * t * d)
+            .map(|i| {
+                (((i as u32).wrapping_mul(2654435761).wrapping_add(seed) >> 8) % 1000) as f32
+                    / 250.0
+                    - 2.0
+            })
+            .collect();
+        let steps: Vec<f32> = (0..b)
+            .flat_map(|_| (0..t).map(|k| (2 * k) as f32))
+            .collect();
+        let lens: Vec<f32> = (0..b).map(|v| (2 * t + v) as f32).collect();
+        (
+            Tensor::from_vec(v, (b, t, d), dev).unwrap(),
+            Tensor::from_vec(steps, (b, t), dev).unwrap(),
+            Tensor::from_vec(lens, b, dev).unwrap(),
+        )
+    }
+
+    fn value(loss: &TccLoss, e: &Tensor, s: &Tensor, l: &Tensor) -> f32 {
+        loss.forward(e, s, l).unwrap().to_scalar::<f32>().unwrap()
+    }
+
+    #[test]
+    fn the_loss_ignores_a_common_translation_of_all_embeddings() {
+        // sim depends on differences only
+        for variant in [TccVariant::RegressionMse, TccVariant::RegressionMseVar] {
+            let loss = TccLoss::new(&TccConfig {
+                variant,
+                ..TccConfig::default()
+            });
+            let (e, s, l) = inputs(3, 5, 4, 1);
+            let shifted = (&e + 3.5).unwrap();
+            let (a, b) = (value(&loss, &e, &s, &l), value(&loss, &shifted, &s, &l));
+            assert!(
+                (a - b).abs() < 1e-5 * a.abs().max(1.0),
+                "{variant:?}: {a} vs {b}"
+            );
+        }
+    }
+
+    #[test]
+    fn swapping_videos_with_their_times_leaves_the_loss_unchanged() {
+        // the loss averages over all ordered pairs, so the video order does not matter
+        let loss = TccLoss::new(&TccConfig::default());
+        let (e, s, l) = inputs(3, 4, 2, 9);
+        let idx = Tensor::from_vec(vec![2u32, 0, 1], 3, &Device::Cpu).unwrap();
+        let p = |t: &Tensor| t.index_select(&idx, 0).unwrap();
+        let (a, b) = (
+            value(&loss, &e, &s, &l),
+            value(&loss, &p(&e), &p(&s), &p(&l)),
+        );
+        assert!((a - b).abs() < 1e-6, "{a} vs {b}");
+    }
+
+    #[test]
+    fn collapsed_embeddings_predict_the_mean_time_by_hand() {
+        // all embeddings equal: beta is uniform, t_pred = mean time, loss = the times' variance
+        let dev = &Device::Cpu;
+        let e = Tensor::ones((2, 6, 3), candle_core::DType::F32, dev).unwrap();
+        let s = Tensor::from_vec((0..12).map(|k| (k % 6) as f32).collect(), (2, 6), dev).unwrap();
+        let l = Tensor::from_vec(vec![6f32, 6.], 2, dev).unwrap();
+        let mse = TccLoss::new(&TccConfig::default());
+        // times k / 6, mean 2.5 / 6: mean over k of ((k - 2.5) / 6)^2 = (17.5 / 6) / 36
+        let want = 17.5 / 6.0 / 36.0;
+        assert!((value(&mse, &e, &s, &l) - want).abs() < 1e-6);
+        // regression_mse_var: var = that same variance v for every frame, so the loss is
+        // mean(se) / v + lambda ln v = 1 + lambda ln v
+        let var = TccLoss::new(&TccConfig {
+            variant: TccVariant::RegressionMseVar,
+            ..TccConfig::default()
+        });
+        let want_var = 1.0 + 0.001 * want.ln();
+        assert!((value(&var, &e, &s, &l) - want_var).abs() < 1e-5);
+        // without normalisation the times are raw indices: variance 17.5 / 6
+        let raw = TccLoss::new(&TccConfig {
+            normalize_indices: false,
+            ..TccConfig::default()
+        });
+        assert!((value(&raw, &e, &s, &l) - 17.5 / 6.0).abs() < 1e-5);
+    }
+
+    #[test]
+    fn fewer_than_two_videos_or_mismatched_shapes_are_errors() {
+        let loss = TccLoss::new(&TccConfig::default());
+        let (e, s, l) = inputs(1, 4, 2, 0);
+        assert!(matches!(
+            loss.forward(&e, &s, &l),
+            Err(VirlError::InvalidInput(_))
+        ));
+        let (e, s, _) = inputs(2, 4, 2, 0);
+        let (_, _, l3) = inputs(3, 4, 2, 0);
+        assert!(matches!(
+            loss.forward(&e, &s, &l3),
+            Err(VirlError::InvalidInput(_))
+        ));
+    }
+}
