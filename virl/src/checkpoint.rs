@@ -17,6 +17,8 @@ use std::path::{Path, PathBuf};
 use candle_core::safetensors::Load;
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
+use rand::{RngExt, SeedableRng};
+use rand_pcg::Pcg64;
 use safetensors::SafeTensors;
 
 use crate::config::VirlConfig;
@@ -40,6 +42,13 @@ impl std::fmt::Debug for Checkpoint {
             .field("tensors", &n)
             .finish()
     }
+}
+
+/// One standard normal draw (Box-Muller on two uniforms).
+fn standard_normal(rng: &mut Pcg64) -> f64 {
+    let u1 = 1.0 - rng.random::<f64>(); // (0, 1]
+    let u2 = rng.random::<f64>();
+    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
 }
 
 fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> VirlError + '_ {
@@ -72,6 +81,54 @@ impl Checkpoint {
             config: config.clone(),
             varmap,
         })
+    }
+
+    /// A freshly initialised model whose random parameters are drawn from a PCG64 seeded with
+    /// `seed`, so that the same seed gives the same initial model on every machine (candle's
+    /// own CPU initialisation cannot be seeded). Weights of rank >= 2 (convolutions, linear
+    /// layers) are Kaiming-normal, `std = sqrt(2 / fan_in)`; their biases uniform in
+    /// `+-1 / sqrt(fan_in)` (candle's defaults); BatchNorm tensors keep their constant init.
+    pub fn init_seeded(config: &VirlConfig, device: &Device, seed: u64) -> Result<Self> {
+        let ckpt = Self::init(config, device)?;
+        let mut rng = Pcg64::seed_from_u64(seed);
+        let tensors = ckpt.tensors()?; // sorted: the draw order is fixed
+        for (name, t) in &tensors {
+            let Some(stem) = name
+                .strip_suffix(".weight")
+                .or_else(|| name.strip_suffix(".bias"))
+            else {
+                continue;
+            };
+            let Some(weight) = tensors.get(&format!("{stem}.weight")) else {
+                continue;
+            };
+            if weight.rank() < 2 {
+                continue; // BatchNorm affine parameters
+            }
+            let fan_in: usize = weight.dims()[1..].iter().product();
+            let n = t.elem_count();
+            let values: Vec<f32> = if name.ends_with(".weight") {
+                let std = (2.0 / fan_in as f64).sqrt();
+                (0..n)
+                    .map(|_| (std * standard_normal(&mut rng)) as f32)
+                    .collect()
+            } else {
+                let bound = 1.0 / (fan_in as f64).sqrt();
+                (0..n)
+                    .map(|_| (bound * (2.0 * rng.random::<f64>() - 1.0)) as f32)
+                    .collect()
+            };
+            let fresh = Tensor::from_vec(values, t.dims(), device)?;
+            let data = ckpt
+                .varmap
+                .data()
+                .lock()
+                .map_err(|_| VirlError::input("poisoned varmap"))?;
+            if let Some(var) = data.get(name) {
+                var.set(&fresh)?;
+            }
+        }
+        Ok(ckpt)
     }
 
     /// The model over this checkpoint's parameters (shared: training the model trains them).

@@ -319,10 +319,10 @@ impl VirlConfig {
             lambda_rec: 1.0,
             pretrain: PretrainConfig {
                 batch_videos: 4,
-                frames_per_video: 16,
+                frames_per_video: 8,
                 learning_rate: 1e-4,
                 weight_decay: 1e-4,
-                iterations: 2000,
+                iterations: 1000,
                 missed_detection_p: 0.0,
             },
         }

@@ -7,9 +7,10 @@
 //! the paper does not describe its decoder.
 
 use candle_core::{Module, Tensor};
-use candle_nn::{Conv2d, Conv2dConfig, Linear, VarBuilder};
+use candle_nn::{Linear, VarBuilder};
 
 use crate::config::DecoderConfig;
+use crate::conv2d::Conv2d;
 use crate::error::{Result, VirlError};
 
 /// The reconstruction decoder.
@@ -37,18 +38,14 @@ impl Decoder {
             ));
         }
         let fc = candle_nn::linear(embedding_dim, first * s * s, vb.pp("fc"))?;
-        let conv_cfg = Conv2dConfig {
-            padding: 1,
-            ..Default::default()
-        };
         let vbs = vb.pp("stages");
         let mut stages = Vec::with_capacity(cfg.channels.len());
         for (k, &c_in) in cfg.channels.iter().enumerate() {
             let c_out = cfg.channels.get(k + 1).copied().unwrap_or(c_in);
-            stages.push(candle_nn::conv2d(c_in, c_out, 3, conv_cfg, vbs.pp(k))?);
+            stages.push(Conv2d::new(c_in, c_out, 3, 1, 1, true, vbs.pp(k))?);
         }
         let last = cfg.channels.last().copied().unwrap_or(first);
-        let out = candle_nn::conv2d(last, 3, 3, conv_cfg, vb.pp("out"))?;
+        let out = Conv2d::new(last, 3, 3, 1, 1, true, vb.pp("out"))?;
         Ok(Self {
             fc,
             stages,

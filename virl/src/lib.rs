@@ -49,6 +49,7 @@
 #![warn(missing_docs)]
 mod checkpoint;
 mod config;
+mod conv2d;
 mod decoder;
 mod encoder;
 mod error;
@@ -69,6 +70,7 @@ pub use config::{
     DecoderConfig, GraphTransformerConfig, PretrainConfig, ResNetConfig, TccConfig, TccVariant,
     VirlConfig, PRESET_NAMES,
 };
+pub use conv2d::Conv2d;
 pub use decoder::Decoder;
 pub use encoder::VirlEncoder;
 pub use error::{Result, VirlError};

@@ -19,19 +19,15 @@
 //! ```
 
 use candle_core::{Module, Tensor, D};
-use candle_nn::{Conv2d, Conv2dConfig, Linear, VarBuilder};
+use candle_nn::{Linear, VarBuilder};
 
 use crate::config::ResNetConfig;
+use crate::conv2d::Conv2d;
 use crate::error::Result;
 use crate::frozen_batch_norm::FrozenBatchNorm2d;
 
 fn conv(c_in: usize, c_out: usize, k: usize, stride: usize, vb: VarBuilder) -> Result<Conv2d> {
-    let cfg = Conv2dConfig {
-        padding: k / 2,
-        stride,
-        ..Default::default()
-    };
-    Ok(candle_nn::conv2d_no_bias(c_in, c_out, k, cfg, vb)?)
+    Conv2d::new(c_in, c_out, k, stride, k / 2, false, vb)
 }
 
 /// torchvision's `BasicBlock`: two 3x3 convolutions and a residual, with an optional
@@ -49,16 +45,7 @@ impl BasicBlock {
     fn new(c_in: usize, c_out: usize, stride: usize, vb: VarBuilder) -> Result<Self> {
         let downsample = if stride != 1 || c_in != c_out {
             let vbd = vb.pp("downsample");
-            let conv = candle_nn::conv2d_no_bias(
-                c_in,
-                c_out,
-                1,
-                Conv2dConfig {
-                    stride,
-                    ..Default::default()
-                },
-                vbd.pp("0"),
-            )?;
+            let conv = conv(c_in, c_out, 1, stride, vbd.pp("0"))?;
             Some((conv, FrozenBatchNorm2d::new(c_out, vbd.pp("1"))?))
         } else {
             None
@@ -85,18 +72,99 @@ impl Module for BasicBlock {
     }
 }
 
-/// Max pooling with a 3x3 window, stride 2 and padding 1 (torch's `MaxPool2d(3, 2, 1)`),
-/// written as the elementwise maximum of the nine stride-2 shifted views of the padded input.
+/// torch's `MaxPool2d(3, 2, 1)` on the CPU: forward and backward in plain loops. The gradient
+/// of each output goes to the first maximum of its window in row-major order, as in torch.
+struct MaxPool3x3S2P1;
+
+/// Output size of the pool along one side.
+fn pool_out(size: usize) -> usize {
+    size.div_ceil(2)
+}
+
+/// Calls `f(out_index, in_index_of_window_max)` for every output of a contiguous
+/// `(n, c, h, w)` input.
+fn pool_argmax(x: &[f32], n_c: usize, h: usize, w: usize, mut f: impl FnMut(usize, usize, f32)) {
+    let (oh, ow) = (pool_out(h), pool_out(w));
+    for plane in 0..n_c {
+        let base = plane * h * w;
+        for oy in 0..oh {
+            let rows = (2 * oy).saturating_sub(1)..(2 * oy + 2).min(h);
+            for ox in 0..ow {
+                let cols = (2 * ox).saturating_sub(1)..(2 * ox + 2).min(w);
+                let mut best = (base + rows.start * w + cols.start, f32::NEG_INFINITY);
+                for r in rows.clone() {
+                    for c in cols.clone() {
+                        let i = base + r * w + c;
+                        if x[i] > best.1 || x[i].is_nan() {
+                            best = (i, x[i]);
+                        }
+                    }
+                }
+                f((plane * oh + oy) * ow + ox, best.0, best.1);
+            }
+        }
+    }
+}
+
+impl candle_core::CustomOp1 for MaxPool3x3S2P1 {
+    fn name(&self) -> &'static str {
+        "virl-max-pool-3x3-s2-p1"
+    }
+
+    fn cpu_fwd(
+        &self,
+        storage: &candle_core::CpuStorage,
+        layout: &candle_core::Layout,
+    ) -> candle_core::Result<(candle_core::CpuStorage, candle_core::Shape)> {
+        let candle_core::CpuStorage::F32(v) = storage else {
+            candle_core::bail!("max pool: f32 only");
+        };
+        let Some((a, b)) = layout.contiguous_offsets() else {
+            candle_core::bail!("max pool: contiguous input only");
+        };
+        let (n, c, h, w) = layout.shape().dims4()?;
+        let mut out = vec![0f32; n * c * pool_out(h) * pool_out(w)];
+        pool_argmax(&v[a..b], n * c, h, w, |o, _, m| out[o] = m);
+        let shape = candle_core::Shape::from((n, c, pool_out(h), pool_out(w)));
+        Ok((candle_core::CpuStorage::F32(out), shape))
+    }
+
+    fn bwd(
+        &self,
+        arg: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<Option<Tensor>> {
+        let (n, c, h, w) = arg.dims4()?;
+        let x = arg.flatten_all()?.to_vec1::<f32>()?;
+        let g = grad.flatten_all()?.to_vec1::<f32>()?;
+        let mut gx = vec![0f32; x.len()];
+        pool_argmax(&x, n * c, h, w, |o, i, _| gx[i] += g[o]);
+        Ok(Some(Tensor::from_vec(gx, (n, c, h, w), arg.device())?))
+    }
+}
+
+/// Max pooling with a 3x3 window, stride 2 and padding 1 (torch's `MaxPool2d(3, 2, 1)`).
 ///
-/// Why not `max_pool2d`: candle 0.11 has no backward for a pool whose kernel differs from its
-/// stride, and its 2x2/2 backward scales the gradient by the window's coverage (1/4 for a
-/// unique maximum), so four shifted 2x2/2 pools give the right values but gradients 4x too
-/// small. `narrow`, `reshape` and `maximum` have exact backward passes. Ties split the gradient
-/// evenly (torch gives it all to one of them): the same subgradient sum.
+/// candle 0.11 has no backward for a pool whose kernel differs from its stride, and its
+/// 2x2/2 backward scales the gradient by the window's coverage (1/4 for a unique maximum), so
+/// four shifted 2x2/2 pools give the right values but gradients 4x too small. On the CPU
+/// (f32) this is a custom op with torch's backward (all of a window's gradient to its first
+/// maximum); elsewhere the elementwise maximum of the nine stride-2 shifted views of the
+/// padded input, differentiated by candle (ties split the gradient evenly).
 pub(crate) fn max_pool_3x3_s2_p1(xs: &Tensor) -> candle_core::Result<Tensor> {
+    if xs.device().is_cpu() && xs.dtype() == candle_core::DType::F32 {
+        xs.contiguous()?.apply_op1(MaxPool3x3S2P1)
+    } else {
+        max_pool_by_views(xs)
+    }
+}
+
+/// The device-independent form of [`max_pool_3x3_s2_p1`].
+fn max_pool_by_views(xs: &Tensor) -> candle_core::Result<Tensor> {
     // (n, c, h, w)
     let (n, c, h, w) = xs.dims4()?;
-    let (out_h, out_w) = (h.div_ceil(2), w.div_ceil(2));
+    let (out_h, out_w) = (pool_out(h), pool_out(w));
     // Pad with -inf: one row/column before, enough after for 2 * out + 2 rows/columns.
     let (hp, wp) = (2 * out_h + 2, 2 * out_w + 2);
     let neg = |hh: usize, ww: usize| {
@@ -221,11 +289,15 @@ mod tests {
         for (h, w) in [(8, 8), (7, 9), (5, 6), (1, 1), (2, 3)] {
             let data: Vec<f32> = (0..h * w).map(|i| ((i * 37 % 23) as f32) - 11.0).collect();
             let x = Tensor::from_vec(data.clone(), (1, 1, h, w), &Device::Cpu).unwrap();
-            let got = max_pool_3x3_s2_p1(&x).unwrap();
-            let (oh, ow) = ((h - 1) / 2 + 1, (w - 1) / 2 + 1);
-            assert_eq!(got.dims(), &[1, 1, oh, ow], "{h}x{w}");
-            let got = got.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-            assert_eq!(got, naive_pool(&data, h, w), "{h}x{w}");
+            for got in [
+                max_pool_3x3_s2_p1(&x).unwrap(),
+                max_pool_by_views(&x).unwrap(),
+            ] {
+                let (oh, ow) = ((h - 1) / 2 + 1, (w - 1) / 2 + 1);
+                assert_eq!(got.dims(), &[1, 1, oh, ow], "{h}x{w}");
+                let got = got.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+                assert_eq!(got, naive_pool(&data, h, w), "{h}x{w}");
+            }
         }
     }
 
@@ -239,26 +311,51 @@ mod tests {
             12., 13., 14., 15.,
         ];
         let x = Var::from_vec(data, (1, 1, 4, 4), &Device::Cpu).unwrap();
+        for pool in [max_pool_3x3_s2_p1, max_pool_by_views] {
+            let y = pool(x.as_tensor()).unwrap();
+            // windows (rows, cols) (-1..1, -1..1) -> 9, (-1..1, 1..3) -> 9 again, (1..3, -1..1) -> 13,
+            // (1..3, 1..3) -> 15
+            assert_eq!(
+                y.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+                vec![9., 9., 13., 15.]
+            );
+            let grads = y.sum_all().unwrap().backward().unwrap();
+            let g = grads
+                .get(&x)
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap();
+            // the 9 wins two windows, so its gradient accumulates to 2
+            let mut want = vec![0f32; 16];
+            want[1] = 2.0;
+            want[13] = 1.0;
+            want[15] = 1.0;
+            assert_eq!(g, want);
+        }
+    }
+
+    #[test]
+    fn tied_maxima_get_the_whole_gradient_once_like_torch() {
+        // all-zero input (a ReLU output): torch sends each window's gradient to its first
+        // element; the custom op must do the same, and the gradient must sum to the outputs
+        let x = Var::zeros((1, 1, 4, 4), DType::F32, &Device::Cpu).unwrap();
         let y = max_pool_3x3_s2_p1(x.as_tensor()).unwrap();
-        // windows (rows, cols) (-1..1, -1..1) -> 9, (-1..1, 1..3) -> 9 again, (1..3, -1..1) -> 13,
-        // (1..3, 1..3) -> 15
-        assert_eq!(
-            y.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
-            vec![9., 9., 13., 15.]
-        );
-        let grads = y.sum_all().unwrap().backward().unwrap();
-        let g = grads
+        let g = y.sum_all().unwrap().backward().unwrap();
+        let g = g
             .get(&x)
             .unwrap()
             .flatten_all()
             .unwrap()
             .to_vec1::<f32>()
             .unwrap();
-        // the 9 wins two windows, so its gradient accumulates to 2
+        // windows start at (0,0), (0,1), (1,0), (1,1)
         let mut want = vec![0f32; 16];
-        want[1] = 2.0;
-        want[13] = 1.0;
-        want[15] = 1.0;
+        want[0] = 1.0;
+        want[1] = 1.0;
+        want[4] = 1.0;
+        want[5] = 1.0;
         assert_eq!(g, want);
     }
 

@@ -301,3 +301,48 @@ fn torchvision_resnet_weights_import_into_the_encoder() {
         Err(VirlError::CheckpointShapeMismatch { .. })
     ));
 }
+
+#[test]
+fn seeded_init_is_reproducible_and_seed_dependent() {
+    let cfg = VirlConfig::tiny();
+    let flat = |c: &Checkpoint| -> Vec<(String, Vec<f32>)> {
+        let data = c.varmap.data().lock().unwrap();
+        let mut v: Vec<_> = data
+            .iter()
+            .map(|(k, t)| {
+                (
+                    k.clone(),
+                    t.as_tensor()
+                        .flatten_all()
+                        .unwrap()
+                        .to_vec1::<f32>()
+                        .unwrap(),
+                )
+            })
+            .collect();
+        v.sort_by(|a, b| a.0.cmp(&b.0));
+        v
+    };
+    let a = flat(&Checkpoint::init_seeded(&cfg, &Device::Cpu, 3).unwrap());
+    let b = flat(&Checkpoint::init_seeded(&cfg, &Device::Cpu, 3).unwrap());
+    let c = flat(&Checkpoint::init_seeded(&cfg, &Device::Cpu, 4).unwrap());
+    assert_eq!(a, b);
+    let differs: Vec<&str> = a
+        .iter()
+        .zip(&c)
+        .filter(|(x, y)| x.1 != y.1)
+        .map(|(x, _)| x.0.as_str())
+        .collect();
+    assert!(differs.contains(&"encoder.resnet.conv1.weight"));
+    assert!(differs.contains(&"decoder.fc.bias"));
+    // BatchNorm constants are untouched
+    let find = |name: &str| a.iter().find(|(k, _)| k == name).unwrap().1.clone();
+    assert!(find("encoder.resnet.bn1.weight").iter().all(|&x| x == 1.0));
+    assert!(find("encoder.resnet.bn1.running_var")
+        .iter()
+        .all(|&x| x == 1.0));
+    // Kaiming scale: conv1 has fan_in 3 * 7 * 7 = 147, std sqrt(2 / 147) ~ 0.117
+    let w = find("encoder.resnet.conv1.weight");
+    let std = (w.iter().map(|x| x * x).sum::<f32>() / w.len() as f32).sqrt();
+    assert!((std - (2f32 / 147.0).sqrt()).abs() < 0.03, "std {std}");
+}

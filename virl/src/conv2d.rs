@@ -1,0 +1,431 @@
+//! [`Conv2d`]: a 2-D convolution whose backward pass is matrix products, not candle's CPU
+//! transposed convolution.
+//!
+//! candle 0.11 differentiates `conv2d` with `conv_transpose2d`, a direct loop on the CPU, which
+//! made a ResNet training step about 9x slower than its forward pass, and it computes the input
+//! gradient even for the input image. This layer lowers the convolution to im2col by shifted,
+//! strided views (`narrow`, `reshape`, `stack`) and one matrix product:
+//!
+//! ```text
+//! cols[(ky, kx, c), (n, y, x)] = x_pad[n, c, s*y + ky, s*x + kx]
+//! out = W @ cols   (W: (o, k * k * c)),  reshaped to (n, o, h_out, w_out)
+//! ```
+//!
+//! whose backward is two matrix products and cheap copies. Parameters are `weight`
+//! `(o, c, k, k)` and optional `bias`, as in candle-nn and torch.
+
+use candle_core::{CpuStorage, CustomOp1, DType, Layout, Module, Shape, Tensor};
+use candle_nn::VarBuilder;
+
+use crate::error::Result;
+
+/// A square-kernel 2-D convolution with stride and zero padding.
+#[derive(Debug, Clone)]
+pub struct Conv2d {
+    weight: Tensor,
+    bias: Option<Tensor>,
+    stride: usize,
+    padding: usize,
+}
+
+impl Conv2d {
+    /// Wraps existing parameters: `weight (o, c, k, k)`, `bias (o,)`.
+    pub fn from_parts(weight: Tensor, bias: Option<Tensor>, stride: usize, padding: usize) -> Self {
+        Self {
+            weight,
+            bias,
+            stride: stride.max(1),
+            padding,
+        }
+    }
+
+    /// Creates or loads `weight` (and `bias` when `bias` is set) under `vb`, with candle-nn's
+    /// initialisation.
+    pub fn new(
+        c_in: usize,
+        c_out: usize,
+        k: usize,
+        stride: usize,
+        padding: usize,
+        bias: bool,
+        vb: VarBuilder,
+    ) -> Result<Self> {
+        let cfg = candle_nn::Conv2dConfig {
+            padding,
+            stride,
+            ..Default::default()
+        };
+        let conv = if bias {
+            candle_nn::conv2d(c_in, c_out, k, cfg, vb)?
+        } else {
+            candle_nn::conv2d_no_bias(c_in, c_out, k, cfg, vb)?
+        };
+        Ok(Self::from_parts(
+            conv.weight().clone(),
+            conv.bias().cloned(),
+            stride,
+            padding,
+        ))
+    }
+
+    /// The kernel `(o, c, k, k)`.
+    pub fn weight(&self) -> &Tensor {
+        &self.weight
+    }
+}
+
+/// Geometry of one convolution's im2col.
+#[derive(Debug, Clone, Copy)]
+struct Im2ColGeom {
+    n: usize,
+    c: usize,
+    h: usize,
+    w: usize,
+    k: usize,
+    s: usize,
+    p: usize,
+    oh: usize,
+    ow: usize,
+}
+
+impl Im2ColGeom {
+    /// Calls `f(col_index, input_index)` for every column entry that reads a real pixel
+    /// (padding reads are zero and skipped). Columns are `(k*k*c, n*oh*ow)`, rows `(ky, kx, c)`.
+    fn for_each(&self, mut f: impl FnMut(usize, usize)) {
+        let Self {
+            n,
+            c,
+            h,
+            w,
+            k,
+            s,
+            p,
+            oh,
+            ow,
+        } = *self;
+        for ky in 0..k {
+            for kx in 0..k {
+                for ci in 0..c {
+                    let row = (ky * k + kx) * c + ci;
+                    for ni in 0..n {
+                        let col0 = (row * n + ni) * oh * ow;
+                        let in0 = (ni * c + ci) * h * w;
+                        for y in 0..oh {
+                            let Some(iy) = (s * y + ky).checked_sub(p).filter(|&v| v < h) else {
+                                continue;
+                            };
+                            for x in 0..ow {
+                                if let Some(ix) = (s * x + kx).checked_sub(p).filter(|&v| v < w) {
+                                    f(col0 + y * ow + x, in0 + iy * w + ix);
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    fn cols_len(&self) -> usize {
+        self.k * self.k * self.c * self.n * self.oh * self.ow
+    }
+}
+
+fn f32_slice<'a>(
+    storage: &'a CpuStorage,
+    layout: &Layout,
+    op: &str,
+) -> candle_core::Result<&'a [f32]> {
+    let CpuStorage::F32(v) = storage else {
+        candle_core::bail!("{op}: f32 only");
+    };
+    let Some((a, b)) = layout.contiguous_offsets() else {
+        candle_core::bail!("{op}: contiguous input only");
+    };
+    Ok(&v[a..b])
+}
+
+/// `x (n, c, h, w)` -> `cols (k*k*c, n*oh*ow)` on the CPU; backward is [`Col2Im`].
+struct Im2Col(Im2ColGeom);
+
+/// The adjoint of [`Im2Col`]: scatter-adds columns back onto the input grid.
+struct Col2Im(Im2ColGeom);
+
+impl CustomOp1 for Im2Col {
+    fn name(&self) -> &'static str {
+        "virl-im2col"
+    }
+
+    fn cpu_fwd(
+        &self,
+        storage: &CpuStorage,
+        layout: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let g = self.0;
+        let x = f32_slice(storage, layout, self.name())?;
+        if x.len() != g.n * g.c * g.h * g.w {
+            candle_core::bail!("im2col: input has {} values, expected {:?}", x.len(), g);
+        }
+        let mut cols = vec![0f32; g.cols_len()];
+        g.for_each(|ci, xi| cols[ci] = x[xi]);
+        Ok((
+            CpuStorage::F32(cols),
+            Shape::from((g.k * g.k * g.c, g.n * g.oh * g.ow)),
+        ))
+    }
+
+    fn bwd(
+        &self,
+        _arg: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<Option<Tensor>> {
+        Ok(Some(grad.contiguous()?.apply_op1_no_bwd(&Col2Im(self.0))?))
+    }
+}
+
+impl CustomOp1 for Col2Im {
+    fn name(&self) -> &'static str {
+        "virl-col2im"
+    }
+
+    fn cpu_fwd(
+        &self,
+        storage: &CpuStorage,
+        layout: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let g = self.0;
+        let cols = f32_slice(storage, layout, self.name())?;
+        if cols.len() != g.cols_len() {
+            candle_core::bail!("col2im: {} columns values, expected {:?}", cols.len(), g);
+        }
+        let mut x = vec![0f32; g.n * g.c * g.h * g.w];
+        g.for_each(|ci, xi| x[xi] += cols[ci]);
+        Ok((CpuStorage::F32(x), Shape::from((g.n, g.c, g.h, g.w))))
+    }
+}
+
+impl Conv2d {
+    /// im2col by shifted views of the stride phases: any device, any dtype, differentiable
+    /// by candle's own rules (slower backward than [`Im2Col`]).
+    fn cols_by_views(&self, xs: &Tensor, g: Im2ColGeom) -> candle_core::Result<Tensor> {
+        let Im2ColGeom {
+            n,
+            c,
+            h,
+            w,
+            k,
+            s,
+            p,
+            oh,
+            ow,
+        } = g;
+        // Split the padded input into its s x s stride phases, channels before batch:
+        // (n, c, hs*s, ws*s) -> (s, s, c, n, hs, ws). One strided copy; afterwards every
+        // kernel offset is a plain window of one phase, copied in contiguous rows.
+        let hs = (h + 2 * p).div_ceil(s).max((k - 1) / s + oh);
+        let ws = (w + 2 * p).div_ceil(s).max((k - 1) / s + ow);
+        let phases = xs
+            .pad_with_zeros(2, p, hs * s - h - p)?
+            .pad_with_zeros(3, p, ws * s - w - p)?
+            .reshape((n, c, hs, s, ws, s))?
+            .permute((3, 5, 1, 0, 2, 4))?
+            .contiguous()?;
+        let mut views = Vec::with_capacity(k * k);
+        for ky in 0..k {
+            for kx in 0..k {
+                // (c, n, oh, ow): x_pad[n, c, s*y + ky, s*x + kx]
+                let phase = phases.get(ky % s)?.get(kx % s)?;
+                views.push(phase.narrow(2, ky / s, oh)?.narrow(3, kx / s, ow)?);
+            }
+        }
+        // (k*k*c, n*oh*ow), rows ordered (ky, kx, c)
+        Tensor::cat(&views, 0)?.reshape((k * k * c, n * oh * ow))
+    }
+
+    fn forward_with(&self, xs: &Tensor, use_views: bool) -> candle_core::Result<Tensor> {
+        // (n, c, h, w), kernel (o, c, k, k)
+        let (n, c, h, w) = xs.dims4()?;
+        let (o, c_k, k, k2) = self.weight.dims4()?;
+        if c != c_k || k != k2 {
+            candle_core::bail!(
+                "conv2d: input has {c} channels, kernel {:?}",
+                self.weight.dims()
+            );
+        }
+        let (s, p) = (self.stride, self.padding);
+        if h + 2 * p < k || w + 2 * p < k {
+            candle_core::bail!("conv2d: input {h}x{w} smaller than kernel {k} with padding {p}");
+        }
+        let (oh, ow) = ((h + 2 * p - k) / s + 1, (w + 2 * p - k) / s + 1);
+        let g = Im2ColGeom {
+            n,
+            c,
+            h,
+            w,
+            k,
+            s,
+            p,
+            oh,
+            ow,
+        };
+        let cols = if use_views || !xs.device().is_cpu() || xs.dtype() != DType::F32 {
+            self.cols_by_views(xs, g)?
+        } else {
+            xs.contiguous()?.apply_op1(Im2Col(g))?
+        };
+        // the kernel to match the rows: (o, k*k*c)
+        let w_mat = self.weight.permute((0, 2, 3, 1))?.reshape((o, k * k * c))?;
+        let out = w_mat.matmul(&cols)?; // (o, n*oh*ow)
+        let out = match &self.bias {
+            Some(b) => out.broadcast_add(&b.reshape((o, 1))?)?,
+            None => out,
+        };
+        out.reshape((o, n, oh, ow))?
+            .permute((1, 0, 2, 3))?
+            .contiguous()
+    }
+}
+
+impl Module for Conv2d {
+    fn forward(&self, xs: &Tensor) -> candle_core::Result<Tensor> {
+        self.forward_with(xs, false)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{Device, Var};
+
+    fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
+        (a - b)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .max(0)
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap()
+    }
+
+    /// The loss `sum(out * r)` is linear in the input, so a unit step in one input entry changes
+    /// it by exactly that entry's gradient.
+    fn check_input_gradient_by_differences(conv: &Conv2d, x: &Tensor) {
+        let x = Var::from_tensor(x).unwrap();
+        let out = conv.forward(x.as_tensor()).unwrap();
+        let r = Tensor::randn(0f32, 1f32, out.dims(), x.device()).unwrap();
+        let loss = |t: &Tensor| {
+            (conv.forward(t).unwrap() * &r)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap()
+        };
+        let grad = (out * &r).unwrap().sum_all().unwrap().backward().unwrap();
+        let g = grad
+            .get(&x)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        let base = loss(x.as_tensor());
+        let flat = x
+            .as_tensor()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        for i in (0..flat.len())
+            .step_by(flat.len() / 23 + 1)
+            .chain([flat.len() - 1])
+        {
+            let mut bumped = flat.clone();
+            bumped[i] += 1.0;
+            let t = Tensor::from_vec(bumped, x.dims(), x.device()).unwrap();
+            let d = loss(&t) - base;
+            assert!(
+                (d - g[i]).abs() < 1e-3 * g[i].abs().max(1.0),
+                "entry {i}: {d} vs {}",
+                g[i]
+            );
+        }
+    }
+
+    #[test]
+    fn custom_op_and_view_paths_agree_in_values_and_gradients() {
+        let dev = &Device::Cpu;
+        for (c, o, k, s, p, h, w) in [
+            (3, 4, 7, 2, 3, 13, 10),
+            (4, 5, 3, 1, 1, 6, 7),
+            (2, 3, 1, 2, 0, 5, 4),
+        ] {
+            let x = Var::randn(0f32, 1f32, (2, c, h, w), dev).unwrap();
+            let wt = Var::randn(0f32, 1f32, (o, c, k, k), dev).unwrap();
+            let conv = Conv2d::from_parts(wt.as_tensor().clone(), None, s, p);
+            let a = conv.forward_with(x.as_tensor(), false).unwrap();
+            let b = conv.forward_with(x.as_tensor(), true).unwrap();
+            assert!(max_diff(&a, &b) < 1e-5);
+            let r = Tensor::randn(0f32, 1f32, a.dims(), dev).unwrap();
+            let ga = (a * &r).unwrap().sum_all().unwrap().backward().unwrap();
+            let gb = (b * &r).unwrap().sum_all().unwrap().backward().unwrap();
+            for v in [&x, &wt] {
+                assert!(max_diff(ga.get(v).unwrap(), gb.get(v).unwrap()) < 1e-4);
+            }
+        }
+    }
+
+    #[test]
+    fn matches_candle_conv2d_values_and_gradients() {
+        let dev = &Device::Cpu;
+        for (c, o, k, s, p, h, w) in [
+            (3, 4, 7, 2, 3, 13, 10),
+            (4, 5, 3, 1, 1, 6, 7),
+            (2, 3, 3, 2, 1, 7, 7),
+            (3, 2, 1, 2, 0, 5, 6),
+        ] {
+            let x = Var::randn(0f32, 1f32, (2, c, h, w), dev).unwrap();
+            let wt = Var::randn(0f32, 1f32, (o, c, k, k), dev).unwrap();
+            let b = Var::randn(0f32, 1f32, o, dev).unwrap();
+            let ours =
+                Conv2d::from_parts(wt.as_tensor().clone(), Some(b.as_tensor().clone()), s, p);
+            let got = ours.forward(x.as_tensor()).unwrap();
+            let want = x
+                .as_tensor()
+                .conv2d(wt.as_tensor(), p, s, 1, 1)
+                .unwrap()
+                .broadcast_add(&b.as_tensor().reshape((1, o, 1, 1)).unwrap())
+                .unwrap();
+            assert_eq!(got.dims(), want.dims());
+            assert!(max_diff(&got, &want) < 1e-4, "forward {c} {o} {k} {s} {p}");
+            if h != w {
+                check_input_gradient_by_differences(&ours, x.as_tensor());
+                // candle's own conv2d backward derives the output padding from the height
+                // only and fails on this shape: forward parity only
+                continue;
+            }
+            // a loss that weights outputs unevenly, so every gradient entry is exercised
+            let weights = Tensor::randn(0f32, 1f32, want.dims(), dev).unwrap();
+            let g_ours = (got * &weights)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .backward()
+                .unwrap();
+            let g_want = (want * &weights)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .backward()
+                .unwrap();
+            for v in [&x, &wt, &b] {
+                let d = max_diff(g_ours.get(v).unwrap(), g_want.get(v).unwrap());
+                assert!(d < 1e-3, "gradient {c} {o} {k} {s} {p}: {d}");
+            }
+        }
+    }
+}
