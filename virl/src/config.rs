@@ -12,7 +12,9 @@
 //! embedding) and XIRL's X-MAGICAL pretraining values (4 videos x 40 frames, Adam at 1e-5,
 //! 4,000 iterations). The graph transformer's depth and head count, the decoder and
 //! `lambda_rec` are not given by the paper: those values are ours. `small` keeps torchvision's
-//! ResNet layout with narrow widths so that pretraining fits a 2-core CPU; `tiny` is for tests.
+//! ResNet layout with narrow widths and pretrains on 4 videos x 8 frames for 1,000 steps, so that
+//! pretraining fits a 2-core CPU (about 2.5 s a step measured on a busy 2-core machine);
+//! `tiny` is for tests.
 //!
 //! ```
 //! let cfg = virl::VirlConfig::preset("small").unwrap();

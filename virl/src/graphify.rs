@@ -91,7 +91,8 @@ impl Graphify {
         width: usize,
         boxes: &[ObjectBox],
     ) -> Result<FrameGraph> {
-        if height == 0 || width == 0 || frame_hw3.len() != height * width * 3 {
+        let expected = height.checked_mul(width).and_then(|p| p.checked_mul(3));
+        if height == 0 || width == 0 || expected != Some(frame_hw3.len()) {
             return Err(VirlError::input(format!(
                 "frame has {} bytes, expected {height} x {width} x 3 (non-empty)",
                 frame_hw3.len()
