@@ -383,3 +383,63 @@ mod determinism {
 
     const PINNED: &str = "0110000011100100";
 }
+
+#[cfg(test)]
+mod properties {
+    use super::*;
+    use proptest::prelude::*;
+
+    const S: usize = 12;
+
+    fn boxes() -> impl Strategy<Value = Vec<ObjectBox>> {
+        prop::collection::vec(
+            (0usize..3, 0f32..12.0, 0f32..12.0, 0f32..6.0, 0f32..6.0),
+            1..6,
+        )
+        .prop_map(|v| {
+            v.into_iter()
+                .enumerate()
+                .map(|(id, (c, x, y, w, h))| ObjectBox {
+                    id: id as u32,
+                    class: [ObjectClass::Agent, ObjectClass::Debris, ObjectClass::Goal][c],
+                    bbox_xyxy_px: [x, y, x + w, y + h],
+                })
+                .collect()
+        })
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+
+        #[test]
+        fn permuting_boxes_permutes_nodes_and_edges_and_keeps_the_target(
+            (bx, perm) in boxes().prop_flat_map(|b| {
+                let n = b.len();
+                (Just(b), Just((0..n).collect::<Vec<_>>()).prop_shuffle())
+            })
+        ) {
+            let frame: Vec<u8> = (0..S * S * 3).map(|i| (i * 7 % 251) as u8).collect();
+            let mut g = Graphify::new(0.0, 0).unwrap();
+            let a = g.frame(&frame, S, S, &bx).unwrap();
+            let permuted: Vec<ObjectBox> = perm.iter().map(|&k| bx[k]).collect();
+            let b = g.frame(&frame, S, S, &permuted).unwrap();
+            let n = bx.len();
+            let plane = 3 * S * S;
+            prop_assert_eq!(&a.target, &b.target);
+            for (i, &pi) in perm.iter().enumerate() {
+                prop_assert_eq!(&b.node_images[i * plane..(i + 1) * plane], &a.node_images[pi * plane..(pi + 1) * plane]);
+                for (j, &pj) in perm.iter().enumerate() {
+                    prop_assert_eq!(b.edge_attr[i * n + j], a.edge_attr[pi * n + pj]);
+                }
+            }
+            // the target is the pixelwise max of the non-agent node images
+            for p in 0..plane {
+                let m = (0..n)
+                    .filter(|&k| a.classes[k] != ObjectClass::Agent)
+                    .map(|k| a.node_images[k * plane + p])
+                    .fold(0f32, f32::max);
+                prop_assert_eq!(a.target[p], m);
+            }
+        }
+    }
+}

@@ -12,6 +12,7 @@ use crate::encoder::VirlEncoder;
 use crate::error::Result;
 use crate::graph_batch::GraphBatch;
 use crate::pretrain_batch::PretrainBatch;
+use crate::reward::{GoalReward, RewardForm};
 use crate::tcc::TccLoss;
 
 /// The three scalars of a pretraining step.
@@ -59,6 +60,19 @@ impl VirlModel {
     /// Frame embeddings `(b, embedding_dim)`.
     pub fn embed(&self, graphs: &GraphBatch) -> Result<Tensor> {
         self.encoder.forward(graphs)
+    }
+
+    /// Fits the learned reward from the demonstrations' first and last frames (one graph per
+    /// demonstration in each batch), embedded without gradients.
+    pub fn goal_reward(
+        &self,
+        first_frames: &GraphBatch,
+        last_frames: &GraphBatch,
+        form: RewardForm,
+    ) -> Result<GoalReward> {
+        let first = self.embed(first_frames)?.detach();
+        let last = self.embed(last_frames)?.detach();
+        GoalReward::fit(&first, &last, form)
     }
 
     /// The pretraining loss of a batch of videos.

@@ -154,3 +154,42 @@ fn inconsistent_pretrain_batches_are_rejected() {
         Err(VirlError::InvalidInput(_))
     ));
 }
+
+#[test]
+fn listing_the_objects_in_another_order_gives_the_same_embedding() {
+    // the whole encoder (ResNet per node, graph transformer, mean pool) is permutation invariant
+    let model = tiny().model().unwrap();
+    let (frame, boxes) = common::scene(32, 0.4, 2);
+    let mut reversed = boxes.clone();
+    reversed.reverse();
+    let mut g = virl::Graphify::new(0.0, 0).unwrap();
+    let graphs = vec![
+        g.frame(&frame, 32, 32, &boxes).unwrap(),
+        g.frame(&frame, 32, 32, &reversed).unwrap(),
+    ];
+    let emb = model
+        .embed(&GraphBatch::new(&graphs, &Device::Cpu).unwrap())
+        .unwrap();
+    let (a, b) = (to_vec(&emb.get(0).unwrap()), to_vec(&emb.get(1).unwrap()));
+    for (x, y) in a.iter().zip(&b) {
+        assert!((x - y).abs() < 1e-5, "{a:?} vs {b:?}");
+    }
+}
+
+#[test]
+fn goal_reward_from_encoded_demonstrations_scores_starts_near_minus_one_and_goals_zero() {
+    let model = tiny().model().unwrap();
+    let dev = Device::Cpu;
+    let first = GraphBatch::new(&common::graphs(32, &[0.0, 0.05, 0.1], 1), &dev).unwrap();
+    let last = GraphBatch::new(&common::graphs(32, &[1.0, 0.95, 0.9], 1), &dev).unwrap();
+    let reward = model
+        .goal_reward(&first, &last, virl::RewardForm::Squared)
+        .unwrap();
+    let r_first = reward.rewards(&model.embed(&first).unwrap()).unwrap();
+    let mean: f32 = r_first.iter().sum::<f32>() / 3.0;
+    assert!((mean + 1.0).abs() < 1e-5, "{r_first:?}");
+    // the goal itself is the mean of the last embeddings: reward 0 there
+    let goal =
+        candle_core::Tensor::from_vec(reward.goal.clone(), (1, reward.goal.len()), &dev).unwrap();
+    assert_eq!(reward.rewards(&goal).unwrap(), vec![0.0]);
+}
