@@ -193,3 +193,23 @@ fn goal_reward_from_encoded_demonstrations_scores_starts_near_minus_one_and_goal
         candle_core::Tensor::from_vec(reward.goal.clone(), (1, reward.goal.len()), &dev).unwrap();
     assert_eq!(reward.rewards(&goal).unwrap(), vec![0.0]);
 }
+
+#[test]
+fn the_paper_preset_builds_and_embeds_a_112_px_frame_to_512_dims() {
+    let cfg = VirlConfig::paper();
+    let ckpt = Checkpoint::init(&cfg, &Device::Cpu).unwrap();
+    let model = ckpt.model().unwrap();
+    let graphs = GraphBatch::new(&common::graphs(112, &[0.5], 1), &Device::Cpu).unwrap();
+    let emb = model.embed(&graphs).unwrap();
+    assert_eq!(emb.dims(), &[1, 512]);
+    let recon = model.decoder().forward(&emb).unwrap();
+    assert_eq!(recon.dims(), &[1, 3, 28, 28]);
+    // ResNet-18 without fc: 11,176,512 parameters, plus 9,600 running statistics
+    let data = ckpt.varmap.data().lock().unwrap();
+    let resnet: usize = data
+        .iter()
+        .filter(|(k, _)| k.starts_with("encoder.resnet."))
+        .map(|(_, v)| v.as_tensor().elem_count())
+        .sum();
+    assert_eq!(resnet, 11_176_512 + 9_600);
+}
