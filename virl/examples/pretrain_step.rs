@@ -17,21 +17,9 @@ fn scene(size: usize, phase: f32) -> (Vec<u8>, Vec<ObjectBox>) {
     let mut boxes = Vec::new();
     let x = 0.1 * s + phase * 0.6 * s;
     let objects = [
-        (
-            ObjectClass::Agent,
-            [x, 0.4 * s, x + 0.15 * s, 0.55 * s],
-            [220, 30, 30],
-        ),
-        (
-            ObjectClass::Debris,
-            [x + 0.16 * s, 0.3 * s, x + 0.26 * s, 0.4 * s],
-            [30, 200, 30],
-        ),
-        (
-            ObjectClass::Debris,
-            [x + 0.16 * s, 0.5 * s, x + 0.26 * s, 0.6 * s],
-            [200, 200, 30],
-        ),
+        (ObjectClass::Agent, [x, 0.4 * s, x + 0.15 * s, 0.55 * s], [220, 30, 30]),
+        (ObjectClass::Debris, [x + 0.16 * s, 0.3 * s, x + 0.26 * s, 0.4 * s], [30, 200, 30]),
+        (ObjectClass::Debris, [x + 0.16 * s, 0.5 * s, x + 0.26 * s, 0.6 * s], [200, 200, 30]),
         (ObjectClass::Goal, [0.8 * s, 0.0, s, s], [30, 30, 200]),
     ];
     for (id, (class, b, rgb)) in objects.into_iter().enumerate() {
@@ -40,11 +28,7 @@ fn scene(size: usize, phase: f32) -> (Vec<u8>, Vec<ObjectBox>) {
                 frame[(r * size + c) * 3..(r * size + c) * 3 + 3].copy_from_slice(&rgb);
             }
         }
-        boxes.push(ObjectBox {
-            id: id as u32,
-            class,
-            bbox_xyxy_px: b,
-        });
+        boxes.push(ObjectBox { id: id as u32, class, bbox_xyxy_px: b });
     }
     (frame, boxes)
 }
@@ -55,22 +39,13 @@ fn main() -> virl::Result<()> {
     let steps: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(3);
     let cfg = VirlConfig::preset(preset)?;
     let dev = Device::Cpu;
-    let (b, t, size) = (
-        cfg.pretrain.batch_videos,
-        cfg.pretrain.frames_per_video,
-        cfg.image_size_px,
-    );
+    let (b, t, size) = (cfg.pretrain.batch_videos, cfg.pretrain.frames_per_video, cfg.image_size_px);
 
     let mut graphify = Graphify::new(cfg.pretrain.missed_detection_p, 0)?;
     let lens: Vec<usize> = (0..b).map(|v| 60 + 10 * v).collect();
     let steps_idx: Vec<Vec<usize>> = lens
         .iter()
-        .map(|&len| {
-            (0..t)
-                .map(|k| k * (len - 1) / t.max(2).saturating_sub(1).max(1))
-                .map(|k| k.min(len - 1))
-                .collect()
-        })
+        .map(|&len| (0..t).map(|k| k * (len - 1) / t.max(2).saturating_sub(1).max(1)).map(|k| k.min(len - 1)).collect())
         .collect();
     let mut frames = Vec::with_capacity(b);
     for (v, idx) in steps_idx.iter().enumerate() {
@@ -85,11 +60,8 @@ fn main() -> virl::Result<()> {
 
     let ckpt = Checkpoint::init_seeded(&cfg, &dev, 0)?;
     let model = ckpt.model()?;
-    let params = ParamsAdamW {
-        lr: cfg.pretrain.learning_rate,
-        weight_decay: cfg.pretrain.weight_decay,
-        ..Default::default()
-    };
+    let params =
+        ParamsAdamW { lr: cfg.pretrain.learning_rate, weight_decay: cfg.pretrain.weight_decay, ..Default::default() };
     let mut opt = candle_nn::AdamW::new(ckpt.varmap.all_vars(), params)?;
     println!("preset {preset}: {b} videos x {t} frames x 4 objects at {size} px");
     let mut times = Vec::new();
@@ -112,11 +84,7 @@ fn main() -> virl::Result<()> {
     times.sort_by(f64::total_cmp);
     if let Some(median) = times.get(times.len() / 2) {
         let total = median * cfg.pretrain.iterations as f64;
-        println!(
-            "median {median:.2} s/step; {} iterations ~ {:.1} min",
-            cfg.pretrain.iterations,
-            total / 60.0
-        );
+        println!("median {median:.2} s/step; {} iterations ~ {:.1} min", cfg.pretrain.iterations, total / 60.0);
     }
     Ok(())
 }

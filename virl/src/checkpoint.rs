@@ -37,10 +37,7 @@ pub struct Checkpoint {
 impl std::fmt::Debug for Checkpoint {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let n = self.varmap.data().lock().map_or(0, |d| d.len());
-        f.debug_struct("Checkpoint")
-            .field("config", &self.config)
-            .field("tensors", &n)
-            .finish()
+        f.debug_struct("Checkpoint").field("config", &self.config).field("tensors", &n).finish()
     }
 }
 
@@ -52,17 +49,11 @@ fn standard_normal(rng: &mut Pcg64) -> f64 {
 }
 
 fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> VirlError + '_ {
-    move |source| VirlError::Io {
-        path: path.to_path_buf(),
-        source,
-    }
+    move |source| VirlError::Io { path: path.to_path_buf(), source }
 }
 
 fn corrupt(path: &Path, reason: impl ToString) -> VirlError {
-    VirlError::CheckpointCorrupt {
-        path: path.to_path_buf(),
-        reason: reason.to_string(),
-    }
+    VirlError::CheckpointCorrupt { path: path.to_path_buf(), reason: reason.to_string() }
 }
 
 fn dtype_name(dtype: safetensors::Dtype) -> String {
@@ -77,10 +68,7 @@ impl Checkpoint {
     pub fn init(config: &VirlConfig, device: &Device) -> Result<Self> {
         let varmap = VarMap::new();
         VirlModel::new(config, VarBuilder::from_varmap(&varmap, DType::F32, device))?;
-        Ok(Self {
-            config: config.clone(),
-            varmap,
-        })
+        Ok(Self { config: config.clone(), varmap })
     }
 
     /// A freshly initialised model whose random parameters are drawn from a PCG64 seeded with
@@ -93,10 +81,7 @@ impl Checkpoint {
         let mut rng = Pcg64::seed_from_u64(seed);
         let tensors = ckpt.tensors()?; // sorted: the draw order is fixed
         for (name, t) in &tensors {
-            let Some(stem) = name
-                .strip_suffix(".weight")
-                .or_else(|| name.strip_suffix(".bias"))
-            else {
+            let Some(stem) = name.strip_suffix(".weight").or_else(|| name.strip_suffix(".bias")) else {
                 continue;
             };
             let Some(weight) = tensors.get(&format!("{stem}.weight")) else {
@@ -109,21 +94,13 @@ impl Checkpoint {
             let n = t.elem_count();
             let values: Vec<f32> = if name.ends_with(".weight") {
                 let std = (2.0 / fan_in as f64).sqrt();
-                (0..n)
-                    .map(|_| (std * standard_normal(&mut rng)) as f32)
-                    .collect()
+                (0..n).map(|_| (std * standard_normal(&mut rng)) as f32).collect()
             } else {
                 let bound = 1.0 / (fan_in as f64).sqrt();
-                (0..n)
-                    .map(|_| (bound * (2.0 * rng.random::<f64>() - 1.0)) as f32)
-                    .collect()
+                (0..n).map(|_| (bound * (2.0 * rng.random::<f64>() - 1.0)) as f32).collect()
             };
             let fresh = Tensor::from_vec(values, t.dims(), device)?;
-            let data = ckpt
-                .varmap
-                .data()
-                .lock()
-                .map_err(|_| VirlError::input("poisoned varmap"))?;
+            let data = ckpt.varmap.data().lock().map_err(|_| VirlError::input("poisoned varmap"))?;
             if let Some(var) = data.get(name) {
                 var.set(&fresh)?;
             }
@@ -134,35 +111,18 @@ impl Checkpoint {
     /// The model over this checkpoint's parameters (shared: training the model trains them).
     pub fn model(&self) -> Result<VirlModel> {
         let device = self.device()?;
-        VirlModel::new(
-            &self.config,
-            VarBuilder::from_varmap(&self.varmap, DType::F32, &device),
-        )
+        VirlModel::new(&self.config, VarBuilder::from_varmap(&self.varmap, DType::F32, &device))
     }
 
     fn device(&self) -> Result<Device> {
-        let data = self
-            .varmap
-            .data()
-            .lock()
-            .map_err(|_| VirlError::input("poisoned varmap"))?;
-        Ok(data
-            .values()
-            .next()
-            .map_or(Device::Cpu, |v| v.as_tensor().device().clone()))
+        let data = self.varmap.data().lock().map_err(|_| VirlError::input("poisoned varmap"))?;
+        Ok(data.values().next().map_or(Device::Cpu, |v| v.as_tensor().device().clone()))
     }
 
     /// The parameters by name, sorted.
     fn tensors(&self) -> Result<BTreeMap<String, Tensor>> {
-        let data = self
-            .varmap
-            .data()
-            .lock()
-            .map_err(|_| VirlError::input("poisoned varmap"))?;
-        Ok(data
-            .iter()
-            .map(|(k, v)| (k.clone(), v.as_tensor().clone()))
-            .collect())
+        let data = self.varmap.data().lock().map_err(|_| VirlError::input("poisoned varmap"))?;
+        Ok(data.iter().map(|(k, v)| (k.clone(), v.as_tensor().clone())).collect())
     }
 
     /// Writes the checkpoint atomically (temporary file, fsync, rename).
@@ -170,16 +130,13 @@ impl Checkpoint {
         let path = path.as_ref();
         let config = serde_json::to_string(&self.config)
             .map_err(|e| VirlError::config(format!("config does not serialise: {e}")))?;
-        let metadata = HashMap::from([
-            ("format".to_string(), Self::FORMAT.to_string()),
-            ("config".to_string(), config),
-        ]);
+        let metadata =
+            HashMap::from([("format".to_string(), Self::FORMAT.to_string()), ("config".to_string(), config)]);
         let tensors = self.tensors()?;
         let bytes = safetensors::serialize(tensors.iter(), Some(metadata))
             .map_err(|e| VirlError::input(format!("cannot serialise parameters: {e}")))?;
-        let file_name = path
-            .file_name()
-            .ok_or_else(|| VirlError::input(format!("{} is not a file path", path.display())))?;
+        let file_name =
+            path.file_name().ok_or_else(|| VirlError::input(format!("{} is not a file path", path.display())))?;
         let mut tmp_name = std::ffi::OsString::from(".");
         tmp_name.push(file_name);
         tmp_name.push(format!(".tmp{}", std::process::id()));
@@ -205,26 +162,13 @@ impl Checkpoint {
 
     fn config_of(path: &Path, bytes: &[u8]) -> Result<VirlConfig> {
         let (_, meta) = SafeTensors::read_metadata(bytes).map_err(|e| corrupt(path, e))?;
-        let cfg_err = |reason: String| VirlError::CheckpointConfig {
-            path: path.to_path_buf(),
-            reason,
-        };
-        let meta = meta
-            .metadata()
-            .as_ref()
-            .ok_or_else(|| cfg_err("no metadata".into()))?;
+        let cfg_err = |reason: String| VirlError::CheckpointConfig { path: path.to_path_buf(), reason };
+        let meta = meta.metadata().as_ref().ok_or_else(|| cfg_err("no metadata".into()))?;
         match meta.get("format") {
             Some(f) if f == Self::FORMAT => {}
-            other => {
-                return Err(cfg_err(format!(
-                    "format is {other:?}, expected {:?}",
-                    Self::FORMAT
-                )))
-            }
+            other => return Err(cfg_err(format!("format is {other:?}, expected {:?}", Self::FORMAT))),
         }
-        let json = meta
-            .get("config")
-            .ok_or_else(|| cfg_err("no config entry".into()))?;
+        let json = meta.get("config").ok_or_else(|| cfg_err("no config entry".into()))?;
         let config: VirlConfig = serde_json::from_str(json).map_err(|e| cfg_err(e.to_string()))?;
         config.validate().map_err(|e| cfg_err(e.to_string()))?;
         Ok(config)
@@ -255,33 +199,19 @@ impl Checkpoint {
 
 /// Sets every variable of `varmap` under `prefix` from `st` (names without the prefix).
 /// `strict`: also reject tensors of `st` that match no variable.
-fn copy_checked(
-    st: &SafeTensors,
-    varmap: &VarMap,
-    prefix: &str,
-    path: &Path,
-    strict: bool,
-) -> Result<()> {
-    let data = varmap
-        .data()
-        .lock()
-        .map_err(|_| VirlError::input("poisoned varmap"))?;
+fn copy_checked(st: &SafeTensors, varmap: &VarMap, prefix: &str, path: &Path, strict: bool) -> Result<()> {
+    let data = varmap.data().lock().map_err(|_| VirlError::input("poisoned varmap"))?;
     let mut names: Vec<&String> = data.keys().filter(|k| k.starts_with(prefix)).collect();
     names.sort();
     if names.is_empty() {
-        return Err(VirlError::input(format!(
-            "the model has no parameter under {prefix:?}"
-        )));
+        return Err(VirlError::input(format!("the model has no parameter under {prefix:?}")));
     }
     for name in names {
         let key = &name[prefix.len()..];
         let var = &data[name];
         let view = st
             .tensor(key)
-            .map_err(|_| VirlError::CheckpointMissingTensor {
-                path: path.to_path_buf(),
-                name: key.to_string(),
-            })?;
+            .map_err(|_| VirlError::CheckpointMissingTensor { path: path.to_path_buf(), name: key.to_string() })?;
         if view.dtype() != safetensors::Dtype::F32 {
             return Err(VirlError::CheckpointDtypeMismatch {
                 path: path.to_path_buf(),
@@ -310,10 +240,7 @@ fn copy_checked(
             .collect();
         extra.sort();
         if let Some(name) = extra.into_iter().next() {
-            return Err(VirlError::CheckpointUnexpectedTensor {
-                path: path.to_path_buf(),
-                name,
-            });
+            return Err(VirlError::CheckpointUnexpectedTensor { path: path.to_path_buf(), name });
         }
     }
     Ok(())

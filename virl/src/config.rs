@@ -69,12 +69,7 @@ pub struct ResNetConfig {
 impl ResNetConfig {
     /// torchvision's ResNet-18 without its classifier.
     pub fn resnet18() -> Self {
-        Self {
-            stem_width: 64,
-            widths: vec![64, 128, 256, 512],
-            blocks: vec![2, 2, 2, 2],
-            num_classes: None,
-        }
+        Self { stem_width: 64, widths: vec![64, 128, 256, 512], blocks: vec![2, 2, 2, 2], num_classes: None }
     }
 
     /// Length of the feature vector the network returns (the last width, or `num_classes`).
@@ -95,9 +90,7 @@ impl ResNetConfig {
             )));
         }
         if self.stem_width == 0 || self.widths.contains(&0) || self.blocks.contains(&0) {
-            return Err(VirlError::config(
-                "resnet: widths and blocks must be positive",
-            ));
+            return Err(VirlError::config("resnet: widths and blocks must be positive"));
         }
         if self.num_classes == Some(0) {
             return Err(VirlError::config("resnet: num_classes must be positive"));
@@ -138,12 +131,7 @@ impl GraphTransformerConfig {
 
     /// Checks the sizes.
     pub fn validate(&self) -> Result<()> {
-        if self.layers == 0
-            || self.heads == 0
-            || self.head_dim == 0
-            || self.edge_dim == 0
-            || self.embedding_dim == 0
-        {
+        if self.layers == 0 || self.heads == 0 || self.head_dim == 0 || self.edge_dim == 0 || self.embedding_dim == 0 {
             return Err(VirlError::config(
                 "graph: layers, heads, head_dim, edge_dim and embedding_dim must be positive",
             ));
@@ -176,9 +164,7 @@ impl DecoderConfig {
     pub fn validate(&self, image_size_px: usize) -> Result<()> {
         let stages = self.channels.len();
         if self.channels.is_empty() || self.channels.contains(&0) {
-            return Err(VirlError::config(
-                "decoder: channels must be non-empty and positive",
-            ));
+            return Err(VirlError::config("decoder: channels must be non-empty and positive"));
         }
         if self.target_size_px == 0
             || image_size_px % self.target_size_px != 0
@@ -220,12 +206,7 @@ pub struct TccConfig {
 
 impl Default for TccConfig {
     fn default() -> Self {
-        Self {
-            temperature: 1.0,
-            variant: TccVariant::RegressionMse,
-            variance_lambda: 0.001,
-            normalize_indices: true,
-        }
+        Self { temperature: 1.0, variant: TccVariant::RegressionMse, variance_lambda: 0.001, normalize_indices: true }
     }
 }
 
@@ -233,9 +214,7 @@ impl TccConfig {
     /// Checks the temperature.
     pub fn validate(&self) -> Result<()> {
         if !(self.temperature.is_finite() && self.temperature > 0.0) {
-            return Err(VirlError::config(
-                "tcc: temperature must be positive and finite",
-            ));
+            return Err(VirlError::config("tcc: temperature must be positive and finite"));
         }
         if !self.variance_lambda.is_finite() {
             return Err(VirlError::config("tcc: variance_lambda must be finite"));
@@ -277,10 +256,7 @@ impl VirlConfig {
                 edge_dim: 1,
                 embedding_dim: 512,
             },
-            decoder: DecoderConfig {
-                target_size_px: 28,
-                channels: vec![128, 64],
-            },
+            decoder: DecoderConfig { target_size_px: 28, channels: vec![128, 64] },
             tcc: TccConfig::default(),
             lambda_rec: 1.0,
             pretrain: PretrainConfig {
@@ -313,10 +289,7 @@ impl VirlConfig {
                 edge_dim: 1,
                 embedding_dim: 32,
             },
-            decoder: DecoderConfig {
-                target_size_px: 16,
-                channels: vec![32, 16],
-            },
+            decoder: DecoderConfig { target_size_px: 16, channels: vec![32, 16] },
             tcc: TccConfig::default(),
             lambda_rec: 1.0,
             pretrain: PretrainConfig {
@@ -349,10 +322,7 @@ impl VirlConfig {
                 edge_dim: 1,
                 embedding_dim: 8,
             },
-            decoder: DecoderConfig {
-                target_size_px: 8,
-                channels: vec![8],
-            },
+            decoder: DecoderConfig { target_size_px: 8, channels: vec![8] },
             tcc: TccConfig::default(),
             lambda_rec: 1.0,
             pretrain: PretrainConfig {
@@ -372,10 +342,7 @@ impl VirlConfig {
             "paper" => Ok(Self::paper()),
             "small" => Ok(Self::small()),
             "tiny" => Ok(Self::tiny()),
-            _ => Err(VirlError::UnknownPreset {
-                name: name.to_string(),
-                known: PRESET_NAMES.join(", "),
-            }),
+            _ => Err(VirlError::UnknownPreset { name: name.to_string(), known: PRESET_NAMES.join(", ") }),
         }
     }
 
@@ -393,9 +360,7 @@ impl VirlConfig {
         }
         let p = self.pretrain.missed_detection_p;
         if !(0.0..=1.0).contains(&p) {
-            return Err(VirlError::config(
-                "pretrain.missed_detection_p must be in [0, 1]",
-            ));
+            return Err(VirlError::config("pretrain.missed_detection_p must be in [0, 1]"));
         }
         Ok(())
     }
@@ -416,8 +381,7 @@ mod tests {
         for name in PRESET_NAMES {
             let cfg = VirlConfig::preset(name).unwrap();
             cfg.validate().unwrap();
-            let back: VirlConfig =
-                serde_json::from_str(&serde_json::to_string(&cfg).unwrap()).unwrap();
+            let back: VirlConfig = serde_json::from_str(&serde_json::to_string(&cfg).unwrap()).unwrap();
             assert_eq!(back, cfg, "{name}");
         }
     }
@@ -435,10 +399,7 @@ mod tests {
 
     #[test]
     fn unknown_preset_and_bad_configs_are_typed_errors() {
-        assert!(matches!(
-            VirlConfig::preset("huge"),
-            Err(VirlError::UnknownPreset { .. })
-        ));
+        assert!(matches!(VirlConfig::preset("huge"), Err(VirlError::UnknownPreset { .. })));
         let mut cfg = VirlConfig::small();
         cfg.resnet.blocks.pop();
         assert!(matches!(cfg.validate(), Err(VirlError::InvalidConfig(_))));

@@ -31,12 +31,7 @@ pub struct Conv2d {
 impl Conv2d {
     /// Wraps existing parameters: `weight (o, c, k, k)`, `bias (o,)`.
     pub fn from_parts(weight: Tensor, bias: Option<Tensor>, stride: usize, padding: usize) -> Self {
-        Self {
-            weight,
-            bias,
-            stride: stride.max(1),
-            padding,
-        }
+        Self { weight, bias, stride: stride.max(1), padding }
     }
 
     /// Creates or loads `weight` (and `bias` when `bias` is set) under `vb`, with candle-nn's
@@ -50,22 +45,13 @@ impl Conv2d {
         bias: bool,
         vb: VarBuilder,
     ) -> Result<Self> {
-        let cfg = candle_nn::Conv2dConfig {
-            padding,
-            stride,
-            ..Default::default()
-        };
+        let cfg = candle_nn::Conv2dConfig { padding, stride, ..Default::default() };
         let conv = if bias {
             candle_nn::conv2d(c_in, c_out, k, cfg, vb)?
         } else {
             candle_nn::conv2d_no_bias(c_in, c_out, k, cfg, vb)?
         };
-        Ok(Self::from_parts(
-            conv.weight().clone(),
-            conv.bias().cloned(),
-            stride,
-            padding,
-        ))
+        Ok(Self::from_parts(conv.weight().clone(), conv.bias().cloned(), stride, padding))
     }
 
     /// The kernel `(o, c, k, k)`.
@@ -92,17 +78,7 @@ impl Im2ColGeom {
     /// Calls `f(col_index, input_index)` for every column entry that reads a real pixel
     /// (padding reads are zero and skipped). Columns are `(k*k*c, n*oh*ow)`, rows `(ky, kx, c)`.
     fn for_each(&self, mut f: impl FnMut(usize, usize)) {
-        let Self {
-            n,
-            c,
-            h,
-            w,
-            k,
-            s,
-            p,
-            oh,
-            ow,
-        } = *self;
+        let Self { n, c, h, w, k, s, p, oh, ow } = *self;
         for ky in 0..k {
             for kx in 0..k {
                 for ci in 0..c {
@@ -131,11 +107,7 @@ impl Im2ColGeom {
     }
 }
 
-fn f32_slice<'a>(
-    storage: &'a CpuStorage,
-    layout: &Layout,
-    op: &str,
-) -> candle_core::Result<&'a [f32]> {
+fn f32_slice<'a>(storage: &'a CpuStorage, layout: &Layout, op: &str) -> candle_core::Result<&'a [f32]> {
     let CpuStorage::F32(v) = storage else {
         candle_core::bail!("{op}: f32 only");
     };
@@ -156,11 +128,7 @@ impl CustomOp1 for Im2Col {
         "virl-im2col"
     }
 
-    fn cpu_fwd(
-        &self,
-        storage: &CpuStorage,
-        layout: &Layout,
-    ) -> candle_core::Result<(CpuStorage, Shape)> {
+    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
         let g = self.0;
         let x = f32_slice(storage, layout, self.name())?;
         if x.len() != g.n * g.c * g.h * g.w {
@@ -168,18 +136,10 @@ impl CustomOp1 for Im2Col {
         }
         let mut cols = vec![0f32; g.cols_len()];
         g.for_each(|ci, xi| cols[ci] = x[xi]);
-        Ok((
-            CpuStorage::F32(cols),
-            Shape::from((g.k * g.k * g.c, g.n * g.oh * g.ow)),
-        ))
+        Ok((CpuStorage::F32(cols), Shape::from((g.k * g.k * g.c, g.n * g.oh * g.ow))))
     }
 
-    fn bwd(
-        &self,
-        _arg: &Tensor,
-        _res: &Tensor,
-        grad: &Tensor,
-    ) -> candle_core::Result<Option<Tensor>> {
+    fn bwd(&self, _arg: &Tensor, _res: &Tensor, grad: &Tensor) -> candle_core::Result<Option<Tensor>> {
         Ok(Some(grad.contiguous()?.apply_op1_no_bwd(&Col2Im(self.0))?))
     }
 }
@@ -189,11 +149,7 @@ impl CustomOp1 for Col2Im {
         "virl-col2im"
     }
 
-    fn cpu_fwd(
-        &self,
-        storage: &CpuStorage,
-        layout: &Layout,
-    ) -> candle_core::Result<(CpuStorage, Shape)> {
+    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
         let g = self.0;
         let cols = f32_slice(storage, layout, self.name())?;
         if cols.len() != g.cols_len() {
@@ -209,17 +165,7 @@ impl Conv2d {
     /// im2col by shifted views of the stride phases: any device, any dtype, differentiable
     /// by candle's own rules (slower backward than [`Im2Col`]).
     fn cols_by_views(&self, xs: &Tensor, g: Im2ColGeom) -> candle_core::Result<Tensor> {
-        let Im2ColGeom {
-            n,
-            c,
-            h,
-            w,
-            k,
-            s,
-            p,
-            oh,
-            ow,
-        } = g;
+        let Im2ColGeom { n, c, h, w, k, s, p, oh, ow } = g;
         // Split the padded input into its s x s stride phases, channels before batch:
         // (n, c, hs*s, ws*s) -> (s, s, c, n, hs, ws). One strided copy; afterwards every
         // kernel offset is a plain window of one phase, copied in contiguous rows.
@@ -248,27 +194,14 @@ impl Conv2d {
         let (n, c, h, w) = xs.dims4()?;
         let (o, c_k, k, k2) = self.weight.dims4()?;
         if c != c_k || k != k2 {
-            candle_core::bail!(
-                "conv2d: input has {c} channels, kernel {:?}",
-                self.weight.dims()
-            );
+            candle_core::bail!("conv2d: input has {c} channels, kernel {:?}", self.weight.dims());
         }
         let (s, p) = (self.stride, self.padding);
         if h + 2 * p < k || w + 2 * p < k {
             candle_core::bail!("conv2d: input {h}x{w} smaller than kernel {k} with padding {p}");
         }
         let (oh, ow) = ((h + 2 * p - k) / s + 1, (w + 2 * p - k) / s + 1);
-        let g = Im2ColGeom {
-            n,
-            c,
-            h,
-            w,
-            k,
-            s,
-            p,
-            oh,
-            ow,
-        };
+        let g = Im2ColGeom { n, c, h, w, k, s, p, oh, ow };
         let cols = if use_views || !xs.device().is_cpu() || xs.dtype() != DType::F32 {
             self.cols_by_views(xs, g)?
         } else {
@@ -281,9 +214,7 @@ impl Conv2d {
             Some(b) => out.broadcast_add(&b.reshape((o, 1))?)?,
             None => out,
         };
-        out.reshape((o, n, oh, ow))?
-            .permute((1, 0, 2, 3))?
-            .contiguous()
+        out.reshape((o, n, oh, ow))?.permute((1, 0, 2, 3))?.contiguous()
     }
 }
 
@@ -299,16 +230,7 @@ mod tests {
     use candle_core::{Device, Var};
 
     fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
-        (a - b)
-            .unwrap()
-            .abs()
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .max(0)
-            .unwrap()
-            .to_scalar::<f32>()
-            .unwrap()
+        (a - b).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap()
     }
 
     /// The loss `sum(out * r)` is linear in the input, so a unit step in one input entry changes
@@ -317,53 +239,24 @@ mod tests {
         let x = Var::from_tensor(x).unwrap();
         let out = conv.forward(x.as_tensor()).unwrap();
         let r = Tensor::randn(0f32, 1f32, out.dims(), x.device()).unwrap();
-        let loss = |t: &Tensor| {
-            (conv.forward(t).unwrap() * &r)
-                .unwrap()
-                .sum_all()
-                .unwrap()
-                .to_scalar::<f32>()
-                .unwrap()
-        };
+        let loss = |t: &Tensor| (conv.forward(t).unwrap() * &r).unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap();
         let grad = (out * &r).unwrap().sum_all().unwrap().backward().unwrap();
-        let g = grad
-            .get(&x)
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .to_vec1::<f32>()
-            .unwrap();
+        let g = grad.get(&x).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
         let base = loss(x.as_tensor());
-        let flat = x
-            .as_tensor()
-            .flatten_all()
-            .unwrap()
-            .to_vec1::<f32>()
-            .unwrap();
-        for i in (0..flat.len())
-            .step_by(flat.len() / 23 + 1)
-            .chain([flat.len() - 1])
-        {
+        let flat = x.as_tensor().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        for i in (0..flat.len()).step_by(flat.len() / 23 + 1).chain([flat.len() - 1]) {
             let mut bumped = flat.clone();
             bumped[i] += 1.0;
             let t = Tensor::from_vec(bumped, x.dims(), x.device()).unwrap();
             let d = loss(&t) - base;
-            assert!(
-                (d - g[i]).abs() < 1e-3 * g[i].abs().max(1.0),
-                "entry {i}: {d} vs {}",
-                g[i]
-            );
+            assert!((d - g[i]).abs() < 1e-3 * g[i].abs().max(1.0), "entry {i}: {d} vs {}", g[i]);
         }
     }
 
     #[test]
     fn custom_op_and_view_paths_agree_in_values_and_gradients() {
         let dev = &Device::Cpu;
-        for (c, o, k, s, p, h, w) in [
-            (3, 4, 7, 2, 3, 13, 10),
-            (4, 5, 3, 1, 1, 6, 7),
-            (2, 3, 1, 2, 0, 5, 4),
-        ] {
+        for (c, o, k, s, p, h, w) in [(3, 4, 7, 2, 3, 13, 10), (4, 5, 3, 1, 1, 6, 7), (2, 3, 1, 2, 0, 5, 4)] {
             let x = Var::randn(0f32, 1f32, (2, c, h, w), dev).unwrap();
             let wt = Var::randn(0f32, 1f32, (o, c, k, k), dev).unwrap();
             let conv = Conv2d::from_parts(wt.as_tensor().clone(), None, s, p);
@@ -382,17 +275,13 @@ mod tests {
     #[test]
     fn matches_candle_conv2d_values_and_gradients() {
         let dev = &Device::Cpu;
-        for (c, o, k, s, p, h, w) in [
-            (3, 4, 7, 2, 3, 13, 10),
-            (4, 5, 3, 1, 1, 6, 7),
-            (2, 3, 3, 2, 1, 7, 7),
-            (3, 2, 1, 2, 0, 5, 6),
-        ] {
+        for (c, o, k, s, p, h, w) in
+            [(3, 4, 7, 2, 3, 13, 10), (4, 5, 3, 1, 1, 6, 7), (2, 3, 3, 2, 1, 7, 7), (3, 2, 1, 2, 0, 5, 6)]
+        {
             let x = Var::randn(0f32, 1f32, (2, c, h, w), dev).unwrap();
             let wt = Var::randn(0f32, 1f32, (o, c, k, k), dev).unwrap();
             let b = Var::randn(0f32, 1f32, o, dev).unwrap();
-            let ours =
-                Conv2d::from_parts(wt.as_tensor().clone(), Some(b.as_tensor().clone()), s, p);
+            let ours = Conv2d::from_parts(wt.as_tensor().clone(), Some(b.as_tensor().clone()), s, p);
             let got = ours.forward(x.as_tensor()).unwrap();
             let want = x
                 .as_tensor()
@@ -410,18 +299,8 @@ mod tests {
             }
             // a loss that weights outputs unevenly, so every gradient entry is exercised
             let weights = Tensor::randn(0f32, 1f32, want.dims(), dev).unwrap();
-            let g_ours = (got * &weights)
-                .unwrap()
-                .sum_all()
-                .unwrap()
-                .backward()
-                .unwrap();
-            let g_want = (want * &weights)
-                .unwrap()
-                .sum_all()
-                .unwrap()
-                .backward()
-                .unwrap();
+            let g_ours = (got * &weights).unwrap().sum_all().unwrap().backward().unwrap();
+            let g_want = (want * &weights).unwrap().sum_all().unwrap().backward().unwrap();
             for v in [&x, &wt, &b] {
                 let d = max_diff(g_ours.get(v).unwrap(), g_want.get(v).unwrap());
                 assert!(d < 1e-3, "gradient {c} {o} {k} {s} {p}: {d}");

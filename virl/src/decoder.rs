@@ -27,15 +27,10 @@ pub struct Decoder {
 impl Decoder {
     /// `embedding_dim` is the graph embedding's length.
     pub fn new(cfg: &DecoderConfig, embedding_dim: usize, vb: VarBuilder) -> Result<Self> {
-        let first = *cfg
-            .channels
-            .first()
-            .ok_or_else(|| VirlError::config("decoder: channels must be non-empty"))?;
+        let first = *cfg.channels.first().ok_or_else(|| VirlError::config("decoder: channels must be non-empty"))?;
         let s = cfg.start_size_px();
         if s == 0 {
-            return Err(VirlError::config(
-                "decoder: target too small for its stages",
-            ));
+            return Err(VirlError::config("decoder: target too small for its stages"));
         }
         let fc = candle_nn::linear(embedding_dim, first * s * s, vb.pp("fc"))?;
         let vbs = vb.pp("stages");
@@ -46,25 +41,14 @@ impl Decoder {
         }
         let last = cfg.channels.last().copied().unwrap_or(first);
         let out = Conv2d::new(last, 3, 3, 1, 1, true, vb.pp("out"))?;
-        Ok(Self {
-            fc,
-            stages,
-            out,
-            start_channels: first,
-            start_size_px: s,
-            target_size_px: cfg.target_size_px,
-        })
+        Ok(Self { fc, stages, out, start_channels: first, start_size_px: s, target_size_px: cfg.target_size_px })
     }
 
     /// `(b, emb)` -> `(b, 3, target, target)` in `(0, 1)`.
     pub fn forward(&self, emb: &Tensor) -> Result<Tensor> {
         let (b, _) = emb.dims2()?;
         let s = self.start_size_px;
-        let mut x = self
-            .fc
-            .forward(emb)?
-            .relu()?
-            .reshape((b, self.start_channels, s, s))?;
+        let mut x = self.fc.forward(emb)?.relu()?.reshape((b, self.start_channels, s, s))?;
         for conv in &self.stages {
             let (_, _, h, w) = x.dims4()?;
             x = conv.forward(&x.upsample_nearest2d(2 * h, 2 * w)?)?.relu()?;
@@ -77,16 +61,10 @@ impl Decoder {
         let (_, _, h, w) = targets.dims4()?;
         let t = self.target_size_px;
         if h != w || h % t != 0 {
-            return Err(VirlError::input(format!(
-                "reconstruction target {h}x{w} cannot be pooled to {t}x{t}"
-            )));
+            return Err(VirlError::input(format!("reconstruction target {h}x{w} cannot be pooled to {t}x{t}")));
         }
         let k = h / t;
-        Ok(if k == 1 {
-            targets.clone()
-        } else {
-            targets.avg_pool2d(k)?
-        })
+        Ok(if k == 1 { targets.clone() } else { targets.avg_pool2d(k)? })
     }
 
     /// Mean squared error between the reconstruction of `emb` and the pooled `targets`.
@@ -104,16 +82,8 @@ mod tests {
     use candle_nn::{Optimizer, VarMap};
 
     fn decoder(varmap: &VarMap) -> Decoder {
-        let cfg = DecoderConfig {
-            target_size_px: 8,
-            channels: vec![6, 4],
-        };
-        Decoder::new(
-            &cfg,
-            5,
-            VarBuilder::from_varmap(varmap, DType::F32, &Device::Cpu),
-        )
-        .unwrap()
+        let cfg = DecoderConfig { target_size_px: 8, channels: vec![6, 4] };
+        Decoder::new(&cfg, 5, VarBuilder::from_varmap(varmap, DType::F32, &Device::Cpu)).unwrap()
     }
 
     #[test]
@@ -141,10 +111,7 @@ mod tests {
         assert_eq!(v[0], 0.25);
         assert_eq!(v.iter().sum::<f32>(), 0.25);
         let bad = Tensor::zeros((1, 3, 12, 12), DType::F32, &Device::Cpu).unwrap();
-        assert!(matches!(
-            dec.downsample_target(&bad),
-            Err(VirlError::InvalidInput(_))
-        ));
+        assert!(matches!(dec.downsample_target(&bad), Err(VirlError::InvalidInput(_))));
     }
 
     #[test]
@@ -154,20 +121,12 @@ mod tests {
         let emb = Var::randn(0f32, 1f32, (2, 5), &Device::Cpu).unwrap();
         let target = Tensor::rand(0f32, 1f32, (2, 3, 16, 16), &Device::Cpu).unwrap();
         let mut opt = candle_nn::AdamW::new_lr(varmap.all_vars(), 1e-2).unwrap();
-        let first = dec
-            .loss(emb.as_tensor(), &target)
-            .unwrap()
-            .to_scalar::<f32>()
-            .unwrap();
+        let first = dec.loss(emb.as_tensor(), &target).unwrap().to_scalar::<f32>().unwrap();
         for _ in 0..60 {
             let loss = dec.loss(emb.as_tensor(), &target).unwrap();
             opt.backward_step(&loss).unwrap();
         }
-        let last = dec
-            .loss(emb.as_tensor(), &target)
-            .unwrap()
-            .to_scalar::<f32>()
-            .unwrap();
+        let last = dec.loss(emb.as_tensor(), &target).unwrap().to_scalar::<f32>().unwrap();
         assert!(last < 0.7 * first, "loss {first} -> {last}");
     }
 }

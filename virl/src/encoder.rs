@@ -48,9 +48,7 @@ impl VirlEncoder {
         let zero = Tensor::zeros((1, self.feature_dim), DType::F32, feats.device())?;
         let feats = Tensor::cat(&[&feats, &zero], 0)?;
         let (b, n) = (batch.len(), batch.n_max());
-        Ok(feats
-            .index_select(&batch.node_index, 0)?
-            .reshape((b, n, self.feature_dim))?)
+        Ok(feats.index_select(&batch.node_index, 0)?.reshape((b, n, self.feature_dim))?)
     }
 
     /// One embedding per graph: `(b, embedding_dim)`.

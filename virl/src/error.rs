@@ -67,9 +67,7 @@ pub enum VirlError {
     },
 
     /// A checkpoint tensor has a different shape than the model's parameter.
-    #[error(
-        "checkpoint {path}: tensor {name:?} has shape {found:?}, the model expects {expected:?}"
-    )]
+    #[error("checkpoint {path}: tensor {name:?} has shape {found:?}, the model expects {expected:?}")]
     CheckpointShapeMismatch {
         /// The file read.
         path: PathBuf,

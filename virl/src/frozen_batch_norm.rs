@@ -29,19 +29,9 @@ impl FrozenBatchNorm2d {
     pub fn new(channels: usize, vb: VarBuilder) -> Result<Self> {
         let weight = vb.get_with_hints(channels, "weight", Init::Const(1.0))?;
         let bias = vb.get_with_hints(channels, "bias", Init::Const(0.0))?;
-        let running_mean = vb
-            .get_with_hints(channels, "running_mean", Init::Const(0.0))?
-            .detach();
-        let running_var = vb
-            .get_with_hints(channels, "running_var", Init::Const(1.0))?
-            .detach();
-        Ok(Self {
-            weight,
-            bias,
-            running_mean,
-            running_var,
-            eps: Self::EPS,
-        })
+        let running_mean = vb.get_with_hints(channels, "running_mean", Init::Const(0.0))?.detach();
+        let running_var = vb.get_with_hints(channels, "running_var", Init::Const(1.0))?.detach();
+        Ok(Self { weight, bias, running_mean, running_var, eps: Self::EPS })
     }
 }
 
@@ -52,7 +42,6 @@ impl Module for FrozenBatchNorm2d {
         let shift = (&self.bias - (&self.running_mean * &scale)?)?;
         let c = scale.dim(0)?;
         // (n, c, h, w)
-        xs.broadcast_mul(&scale.reshape((1, c, 1, 1))?)?
-            .broadcast_add(&shift.reshape((1, c, 1, 1))?)
+        xs.broadcast_mul(&scale.reshape((1, c, 1, 1))?)?.broadcast_add(&shift.reshape((1, c, 1, 1))?)
     }
 }

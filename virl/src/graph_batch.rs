@@ -29,9 +29,7 @@ pub struct GraphBatch {
 impl GraphBatch {
     /// Stacks graphs that all share one frame size.
     pub fn new(graphs: &[FrameGraph], device: &Device) -> Result<Self> {
-        let first = graphs
-            .first()
-            .ok_or_else(|| VirlError::input("a graph batch needs at least one graph"))?;
+        let first = graphs.first().ok_or_else(|| VirlError::input("a graph batch needs at least one graph"))?;
         let (h, w) = (first.height, first.width);
         if let Some(g) = graphs.iter().find(|g| (g.height, g.width) != (h, w)) {
             return Err(VirlError::input(format!(
@@ -56,9 +54,7 @@ impl GraphBatch {
         for (gi, g) in graphs.iter().enumerate() {
             let n = g.num_nodes();
             if g.node_images.len() != n * 3 * h * w || g.edge_attr.len() != n * n {
-                return Err(VirlError::input(format!(
-                    "graph {gi} has inconsistent buffers"
-                )));
+                return Err(VirlError::input(format!("graph {gi} has inconsistent buffers")));
             }
             images.extend_from_slice(&g.node_images);
             targets.extend_from_slice(&g.target);

@@ -42,12 +42,7 @@ impl GraphTransformer {
     }
 
     /// Node features after all layers: `(b, n, d)` -> `(b, n, layer_out_dim)`.
-    pub fn node_features(
-        &self,
-        x: &Tensor,
-        edge_attr: &Tensor,
-        node_mask: &Tensor,
-    ) -> Result<Tensor> {
+    pub fn node_features(&self, x: &Tensor, edge_attr: &Tensor, node_mask: &Tensor) -> Result<Tensor> {
         let mut h = x.clone();
         for (l, layer) in self.layers.iter().enumerate() {
             h = layer.forward(&h, edge_attr, node_mask)?;
@@ -68,13 +63,7 @@ impl GraphTransformer {
 /// Mean over the real nodes: `(b, n, d)`, `(b, n)` -> `(b, d)`.
 pub(crate) fn masked_mean(h: &Tensor, node_mask: &Tensor) -> Result<Tensor> {
     let counts = node_mask.sum_keepdim(1)?; // (b, 1)
-    if counts
-        .min(0)?
-        .flatten_all()?
-        .to_vec1::<f32>()?
-        .iter()
-        .any(|&c| c <= 0.0)
-    {
+    if counts.min(0)?.flatten_all()?.to_vec1::<f32>()?.iter().any(|&c| c <= 0.0) {
         return Err(VirlError::input("mean pooling over a graph with no node"));
     }
     let summed = h.broadcast_mul(&node_mask.unsqueeze(2)?)?.sum(1)?; // (b, d)
@@ -107,10 +96,7 @@ mod tests {
     /// One graph of `n` nodes: features (1, n, 5), distances between centres (1, n, n, 1).
     fn graph(x: &[f32], xy: &[(f32, f32)], order: &[usize]) -> (Tensor, Tensor, Tensor) {
         let n = order.len();
-        let feats: Vec<f32> = order
-            .iter()
-            .flat_map(|&k| x[k * 5..k * 5 + 5].to_vec())
-            .collect();
+        let feats: Vec<f32> = order.iter().flat_map(|&k| x[k * 5..k * 5 + 5].to_vec()).collect();
         let mut dist = vec![0f32; n * n];
         for (i, &a) in order.iter().enumerate() {
             for (j, &b) in order.iter().enumerate() {
@@ -164,8 +150,7 @@ mod tests {
         let (a, ea, ma) = graph(&x, &xy, &[0, 1]);
         let alone = net.forward(&a, &ea, &ma).unwrap();
         let (big, ebig, _) = graph(&x, &xy, &[0, 1, 2, 3]);
-        let small_padded =
-            Tensor::cat(&[&a, &Tensor::full(7f32, (1, 2, 5), dev).unwrap()], 1).unwrap();
+        let small_padded = Tensor::cat(&[&a, &Tensor::full(7f32, (1, 2, 5), dev).unwrap()], 1).unwrap();
         let mut e_small = vec![0f32; 16];
         let ea_v = ea.flatten_all().unwrap().to_vec1::<f32>().unwrap();
         for i in 0..2 {
@@ -179,10 +164,7 @@ mod tests {
         let e2 = Tensor::cat(&[&e_small, &ebig], 0).unwrap();
         let m2 = Tensor::from_vec(vec![1f32, 1., 0., 0., 1., 1., 1., 1.], (2, 4), dev).unwrap();
         let both = net.forward(&x2, &e2, &m2).unwrap();
-        let d = (both.get(0).unwrap() - alone.get(0).unwrap())
-            .unwrap()
-            .abs()
-            .unwrap();
+        let d = (both.get(0).unwrap() - alone.get(0).unwrap()).unwrap().abs().unwrap();
         assert!(d.max(0).unwrap().to_scalar::<f32>().unwrap() < 1e-6);
     }
 
@@ -193,15 +175,9 @@ mod tests {
         let x = Tensor::zeros((1, 2, 5), DType::F32, dev).unwrap();
         let e = Tensor::zeros((1, 2, 2, 1), DType::F32, dev).unwrap();
         let no_nodes = Tensor::zeros((1, 2), DType::F32, dev).unwrap();
-        assert!(matches!(
-            net.forward(&x, &e, &no_nodes),
-            Err(VirlError::InvalidInput(_))
-        ));
+        assert!(matches!(net.forward(&x, &e, &no_nodes), Err(VirlError::InvalidInput(_))));
         let bad_e = Tensor::zeros((1, 2, 3, 1), DType::F32, dev).unwrap();
         let mask = Tensor::ones((1, 2), DType::F32, dev).unwrap();
-        assert!(matches!(
-            net.forward(&x, &bad_e, &mask),
-            Err(VirlError::InvalidInput(_))
-        ));
+        assert!(matches!(net.forward(&x, &bad_e, &mask), Err(VirlError::InvalidInput(_))));
     }
 }

@@ -73,24 +73,13 @@ impl Graphify {
     /// draws (one uniform per object, in box order, only when `p > 0`).
     pub fn new(missed_detection_p: f64, seed: u64) -> Result<Self> {
         if !(0.0..=1.0).contains(&missed_detection_p) {
-            return Err(VirlError::input(format!(
-                "missed_detection_p must be in [0, 1], got {missed_detection_p}"
-            )));
+            return Err(VirlError::input(format!("missed_detection_p must be in [0, 1], got {missed_detection_p}")));
         }
-        Ok(Self {
-            missed_detection_p,
-            rng: Pcg64::seed_from_u64(seed),
-        })
+        Ok(Self { missed_detection_p, rng: Pcg64::seed_from_u64(seed) })
     }
 
     /// Builds the graph of one `u8 (h, w, 3)` frame with the given boxes (at least one).
-    pub fn frame(
-        &mut self,
-        frame_hw3: &[u8],
-        height: usize,
-        width: usize,
-        boxes: &[ObjectBox],
-    ) -> Result<FrameGraph> {
+    pub fn frame(&mut self, frame_hw3: &[u8], height: usize, width: usize, boxes: &[ObjectBox]) -> Result<FrameGraph> {
         let expected = height.checked_mul(width).and_then(|p| p.checked_mul(3));
         if height == 0 || width == 0 || expected != Some(frame_hw3.len()) {
             return Err(VirlError::input(format!(
@@ -113,10 +102,7 @@ impl Graphify {
         let n = boxes.len();
         let detected: Vec<bool> = boxes
             .iter()
-            .map(|_| {
-                self.missed_detection_p == 0.0
-                    || self.rng.random::<f64>() >= self.missed_detection_p
-            })
+            .map(|_| self.missed_detection_p == 0.0 || self.rng.random::<f64>() >= self.missed_detection_p)
             .collect();
 
         let plane = height * width;
@@ -183,11 +169,7 @@ mod tests {
     }
 
     fn ob(id: u32, class: ObjectClass, b: [f32; 4]) -> ObjectBox {
-        ObjectBox {
-            id,
-            class,
-            bbox_xyxy_px: b,
-        }
+        ObjectBox { id, class, bbox_xyxy_px: b }
     }
 
     fn scene() -> Vec<ObjectBox> {
@@ -201,10 +183,7 @@ mod tests {
     #[test]
     fn each_node_image_is_the_frame_masked_to_its_box() {
         let f = frame();
-        let g = Graphify::new(0.0, 0)
-            .unwrap()
-            .frame(&f, H, W, &scene())
-            .unwrap();
+        let g = Graphify::new(0.0, 0).unwrap().frame(&f, H, W, &scene()).unwrap();
         assert_eq!(g.node_images.len(), 3 * 3 * H * W);
         let spans = [((0, 2), (0, 2)), ((1, 3), (3, 5)), ((3, 6), (4, 8))];
         for (k, ((r0, r1), (c0, c1))) in spans.into_iter().enumerate() {
@@ -231,10 +210,7 @@ mod tests {
             ob(1, ObjectClass::Debris, [2.0, 2.0, 4.0, 4.0]),
             ob(2, ObjectClass::Debris, [6.0, 0.0, 8.0, 1.0]),
         ];
-        let g = Graphify::new(0.0, 0)
-            .unwrap()
-            .frame(&f, H, W, &boxes)
-            .unwrap();
+        let g = Graphify::new(0.0, 0).unwrap().frame(&f, H, W, &boxes).unwrap();
         for r in 0..H {
             for c in 0..W {
                 let in_debris = ((2..4).contains(&r) && (2..4).contains(&c)) || (r == 0 && c >= 6);
@@ -248,10 +224,7 @@ mod tests {
 
     #[test]
     fn edges_are_complete_symmetric_normalised_centre_distances() {
-        let g = Graphify::new(0.0, 0)
-            .unwrap()
-            .frame(&frame(), H, W, &scene())
-            .unwrap();
+        let g = Graphify::new(0.0, 0).unwrap().frame(&frame(), H, W, &scene()).unwrap();
         let centres = [(1.0f32, 1.0f32), (4.0, 2.0), (6.25, 4.6)];
         for i in 0..3 {
             for j in 0..3 {
@@ -272,23 +245,14 @@ mod tests {
         let f = frame();
         let mut gf = Graphify::new(0.0, 0).unwrap();
         for n in [1usize, 2, 7] {
-            let boxes: Vec<ObjectBox> = (0..n)
-                .map(|k| {
-                    ob(
-                        k as u32,
-                        ObjectClass::Debris,
-                        [k as f32, 0.0, k as f32 + 1.0, 1.0],
-                    )
-                })
-                .collect();
+            let boxes: Vec<ObjectBox> =
+                (0..n).map(|k| ob(k as u32, ObjectClass::Debris, [k as f32, 0.0, k as f32 + 1.0, 1.0])).collect();
             let g = gf.frame(&f, H, W, &boxes).unwrap();
             assert_eq!(g.num_nodes(), n);
             assert_eq!(g.edge_attr.len(), n * n);
         }
-        let off = [
-            ob(0, ObjectClass::Debris, [-5.0, -5.0, -1.0, -1.0]),
-            ob(1, ObjectClass::Goal, [20.0, 2.0, 30.0, 3.0]),
-        ];
+        let off =
+            [ob(0, ObjectClass::Debris, [-5.0, -5.0, -1.0, -1.0]), ob(1, ObjectClass::Goal, [20.0, 2.0, 30.0, 3.0])];
         let g = gf.frame(&f, H, W, &off).unwrap();
         assert!(g.node_images.iter().all(|&v| v == 0.0));
     }
@@ -301,22 +265,9 @@ mod tests {
         assert!(err(gf.frame(&f[1..], H, W, &scene())));
         assert!(err(gf.frame(&f, H, W, &[])));
         assert!(err(gf.frame(&f, 0, 0, &scene())));
-        assert!(err(gf.frame(
-            &f,
-            H,
-            W,
-            &[ob(0, ObjectClass::Agent, [3.0, 0.0, 1.0, 2.0])]
-        )));
-        assert!(err(gf.frame(
-            &f,
-            H,
-            W,
-            &[ob(0, ObjectClass::Agent, [f32::NAN, 0.0, 1.0, 2.0])]
-        )));
-        assert!(matches!(
-            Graphify::new(1.5, 0),
-            Err(VirlError::InvalidInput(_))
-        ));
+        assert!(err(gf.frame(&f, H, W, &[ob(0, ObjectClass::Agent, [3.0, 0.0, 1.0, 2.0])])));
+        assert!(err(gf.frame(&f, H, W, &[ob(0, ObjectClass::Agent, [f32::NAN, 0.0, 1.0, 2.0])])));
+        assert!(matches!(Graphify::new(1.5, 0), Err(VirlError::InvalidInput(_))));
     }
 
     #[test]
@@ -325,17 +276,12 @@ mod tests {
         let boxes = scene();
         let run = |seed| {
             let mut gf = Graphify::new(0.3, seed).unwrap();
-            (0..400)
-                .map(|_| gf.frame(&f, H, W, &boxes).unwrap())
-                .collect::<Vec<_>>()
+            (0..400).map(|_| gf.frame(&f, H, W, &boxes).unwrap()).collect::<Vec<_>>()
         };
         let graphs = run(11);
         assert_eq!(graphs, run(11), "same seed, same draws");
         assert_ne!(graphs, run(12));
-        let clean = Graphify::new(0.0, 0)
-            .unwrap()
-            .frame(&f, H, W, &boxes)
-            .unwrap();
+        let clean = Graphify::new(0.0, 0).unwrap().frame(&f, H, W, &boxes).unwrap();
         let plane = 3 * H * W;
         let mut missed = 0;
         for g in &graphs {
@@ -347,8 +293,7 @@ mod tests {
                 } else {
                     missed += 1;
                     assert!(img.iter().all(|&v| v == 0.0));
-                    assert!((0..3)
-                        .all(|j| g.edge_attr[k * 3 + j] == 0.0 && g.edge_attr[j * 3 + k] == 0.0));
+                    assert!((0..3).all(|j| g.edge_attr[k * 3 + j] == 0.0 && g.edge_attr[j * 3 + k] == 0.0));
                 }
             }
         }
@@ -366,13 +311,8 @@ mod determinism {
     #[test]
     fn missed_detection_draws_are_pinned_for_seed_2024() {
         let frame = vec![7u8; 4 * 4 * 3];
-        let boxes: Vec<ObjectBox> = (0..4)
-            .map(|id| ObjectBox {
-                id,
-                class: ObjectClass::Debris,
-                bbox_xyxy_px: [0.0, 0.0, 2.0, 2.0],
-            })
-            .collect();
+        let boxes: Vec<ObjectBox> =
+            (0..4).map(|id| ObjectBox { id, class: ObjectClass::Debris, bbox_xyxy_px: [0.0, 0.0, 2.0, 2.0] }).collect();
         let mut g = Graphify::new(0.5, 2024).unwrap();
         let pattern: String = (0..4)
             .flat_map(|_| g.frame(&frame, 4, 4, &boxes).unwrap().detected)
@@ -392,11 +332,7 @@ mod properties {
     const S: usize = 12;
 
     fn boxes() -> impl Strategy<Value = Vec<ObjectBox>> {
-        prop::collection::vec(
-            (0usize..3, 0f32..12.0, 0f32..12.0, 0f32..6.0, 0f32..6.0),
-            1..6,
-        )
-        .prop_map(|v| {
+        prop::collection::vec((0usize..3, 0f32..12.0, 0f32..12.0, 0f32..6.0, 0f32..6.0), 1..6).prop_map(|v| {
             v.into_iter()
                 .enumerate()
                 .map(|(id, (c, x, y, w, h))| ObjectBox {

@@ -67,8 +67,8 @@ mod transformer_conv;
 
 pub use checkpoint::Checkpoint;
 pub use config::{
-    DecoderConfig, GraphTransformerConfig, PretrainConfig, ResNetConfig, TccConfig, TccVariant,
-    VirlConfig, PRESET_NAMES,
+    DecoderConfig, GraphTransformerConfig, PretrainConfig, ResNetConfig, TccConfig, TccVariant, VirlConfig,
+    PRESET_NAMES,
 };
 pub use conv2d::Conv2d;
 pub use decoder::Decoder;

@@ -80,9 +80,7 @@ impl VirlModel {
         let (b, t) = batch.dims()?;
         let emb = self.encoder.forward(&batch.graphs)?; // (b * t, e)
         let e = emb.dim(1)?;
-        let tcc = self
-            .tcc
-            .forward(&emb.reshape((b, t, e))?, &batch.steps, &batch.seq_lens)?;
+        let tcc = self.tcc.forward(&emb.reshape((b, t, e))?, &batch.steps, &batch.seq_lens)?;
         let rec = self.decoder.loss(&emb, &batch.graphs.targets)?;
         let total = (&tcc + (&rec * self.lambda_rec)?)?;
         Ok(PretrainLoss { total, tcc, rec })

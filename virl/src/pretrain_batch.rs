@@ -20,12 +20,7 @@ pub struct PretrainBatch {
 impl PretrainBatch {
     /// `frames[v][k]` is the graph of frame `steps[v][k]` of video `v`, of length `seq_lens[v]`.
     /// Every video must have the same number of sampled frames.
-    pub fn new(
-        frames: &[Vec<FrameGraph>],
-        steps: &[Vec<usize>],
-        seq_lens: &[usize],
-        device: &Device,
-    ) -> Result<Self> {
+    pub fn new(frames: &[Vec<FrameGraph>], steps: &[Vec<usize>], seq_lens: &[usize], device: &Device) -> Result<Self> {
         let b = frames.len();
         let t = frames.first().map_or(0, Vec::len);
         if b == 0 || t == 0 || steps.len() != b || seq_lens.len() != b {
@@ -44,10 +39,7 @@ impl PretrainBatch {
                 )));
             }
             if let Some(&s) = steps[v].iter().find(|&&s| s >= seq_lens[v]) {
-                return Err(VirlError::input(format!(
-                    "video {v}: step {s} is outside its length {}",
-                    seq_lens[v]
-                )));
+                return Err(VirlError::input(format!("video {v}: step {s} is outside its length {}", seq_lens[v])));
             }
         }
         let all: Vec<FrameGraph> = frames.iter().flatten().cloned().collect();

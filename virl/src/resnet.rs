@@ -129,12 +129,7 @@ impl candle_core::CustomOp1 for MaxPool3x3S2P1 {
         Ok((candle_core::CpuStorage::F32(out), shape))
     }
 
-    fn bwd(
-        &self,
-        arg: &Tensor,
-        _res: &Tensor,
-        grad: &Tensor,
-    ) -> candle_core::Result<Option<Tensor>> {
+    fn bwd(&self, arg: &Tensor, _res: &Tensor, grad: &Tensor) -> candle_core::Result<Option<Tensor>> {
         let (n, c, h, w) = arg.dims4()?;
         let x = arg.flatten_all()?.to_vec1::<f32>()?;
         let g = grad.flatten_all()?.to_vec1::<f32>()?;
@@ -167,26 +162,16 @@ fn max_pool_by_views(xs: &Tensor) -> candle_core::Result<Tensor> {
     let (out_h, out_w) = (pool_out(h), pool_out(w));
     // Pad with -inf: one row/column before, enough after for 2 * out + 2 rows/columns.
     let (hp, wp) = (2 * out_h + 2, 2 * out_w + 2);
-    let neg = |hh: usize, ww: usize| {
-        Tensor::full(f32::NEG_INFINITY, (n, c, hh, ww), xs.device())?.to_dtype(xs.dtype())
-    };
+    let neg = |hh: usize, ww: usize| Tensor::full(f32::NEG_INFINITY, (n, c, hh, ww), xs.device())?.to_dtype(xs.dtype());
     let xs = Tensor::cat(&[&neg(1, w)?, xs, &neg(hp - h - 1, w)?], 2)?;
     let xs = Tensor::cat(&[&neg(hp, 1)?, &xs, &neg(hp, wp - w - 1)?], 3)?;
     let mut out: Option<Tensor> = None;
     for dy in 0..3 {
         // (n, c, out_h, wp): padded rows dy, dy + 2, ...
-        let rows = xs
-            .narrow(2, dy, 2 * out_h)?
-            .reshape((n, c, out_h, 2, wp))?
-            .narrow(3, 0, 1)?
-            .squeeze(3)?;
+        let rows = xs.narrow(2, dy, 2 * out_h)?.reshape((n, c, out_h, 2, wp))?.narrow(3, 0, 1)?.squeeze(3)?;
         for dx in 0..3 {
             // (n, c, out_h, out_w): padded columns dx, dx + 2, ...
-            let view = rows
-                .narrow(3, dx, 2 * out_w)?
-                .reshape((n, c, out_h, out_w, 2))?
-                .narrow(4, 0, 1)?
-                .squeeze(4)?;
+            let view = rows.narrow(3, dx, 2 * out_w)?.reshape((n, c, out_h, out_w, 2))?.narrow(4, 0, 1)?.squeeze(4)?;
             out = Some(match out {
                 None => view,
                 Some(acc) => acc.maximum(&view)?,
@@ -231,12 +216,7 @@ impl ResNet {
             Some(n) => Some(candle_nn::linear(c_in, n, vb.pp("fc"))?),
             None => None,
         };
-        Ok(Self {
-            conv1,
-            bn1,
-            layers,
-            fc,
-        })
+        Ok(Self { conv1, bn1, layers, fc })
     }
 }
 
@@ -289,10 +269,7 @@ mod tests {
         for (h, w) in [(8, 8), (7, 9), (5, 6), (1, 1), (2, 3)] {
             let data: Vec<f32> = (0..h * w).map(|i| ((i * 37 % 23) as f32) - 11.0).collect();
             let x = Tensor::from_vec(data.clone(), (1, 1, h, w), &Device::Cpu).unwrap();
-            for got in [
-                max_pool_3x3_s2_p1(&x).unwrap(),
-                max_pool_by_views(&x).unwrap(),
-            ] {
+            for got in [max_pool_3x3_s2_p1(&x).unwrap(), max_pool_by_views(&x).unwrap()] {
                 let (oh, ow) = ((h - 1) / 2 + 1, (w - 1) / 2 + 1);
                 assert_eq!(got.dims(), &[1, 1, oh, ow], "{h}x{w}");
                 let got = got.flatten_all().unwrap().to_vec1::<f32>().unwrap();
@@ -315,18 +292,9 @@ mod tests {
             let y = pool(x.as_tensor()).unwrap();
             // windows (rows, cols) (-1..1, -1..1) -> 9, (-1..1, 1..3) -> 9 again, (1..3, -1..1) -> 13,
             // (1..3, 1..3) -> 15
-            assert_eq!(
-                y.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
-                vec![9., 9., 13., 15.]
-            );
+            assert_eq!(y.flatten_all().unwrap().to_vec1::<f32>().unwrap(), vec![9., 9., 13., 15.]);
             let grads = y.sum_all().unwrap().backward().unwrap();
-            let g = grads
-                .get(&x)
-                .unwrap()
-                .flatten_all()
-                .unwrap()
-                .to_vec1::<f32>()
-                .unwrap();
+            let g = grads.get(&x).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
             // the 9 wins two windows, so its gradient accumulates to 2
             let mut want = vec![0f32; 16];
             want[1] = 2.0;
@@ -343,13 +311,7 @@ mod tests {
         let x = Var::zeros((1, 1, 4, 4), DType::F32, &Device::Cpu).unwrap();
         let y = max_pool_3x3_s2_p1(x.as_tensor()).unwrap();
         let g = y.sum_all().unwrap().backward().unwrap();
-        let g = g
-            .get(&x)
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .to_vec1::<f32>()
-            .unwrap();
+        let g = g.get(&x).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
         // windows start at (0,0), (0,1), (1,0), (1,1)
         let mut want = vec![0f32; 16];
         want[0] = 1.0;
@@ -361,12 +323,7 @@ mod tests {
 
     #[test]
     fn gradient_reaches_the_stem_conv_through_the_whole_network() {
-        let cfg = ResNetConfig {
-            stem_width: 4,
-            widths: vec![4, 8],
-            blocks: vec![1, 1],
-            num_classes: Some(3),
-        };
+        let cfg = ResNetConfig { stem_width: 4, widths: vec![4, 8], blocks: vec![1, 1], num_classes: Some(3) };
         let varmap = candle_nn::VarMap::new();
         let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
         let net = ResNet::new(&cfg, vb).unwrap();
@@ -376,15 +333,7 @@ mod tests {
         let data = varmap.data().lock().unwrap();
         let conv1 = data.get("conv1.weight").unwrap();
         let g = grads.get(conv1).expect("conv1 gets a gradient");
-        assert!(
-            g.abs()
-                .unwrap()
-                .sum_all()
-                .unwrap()
-                .to_scalar::<f32>()
-                .unwrap()
-                > 0.0
-        );
+        assert!(g.abs().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap() > 0.0);
         // frozen statistics get none
         assert!(grads.get(data.get("bn1.running_mean").unwrap()).is_none());
         assert!(grads.get(data.get("bn1.running_var").unwrap()).is_none());

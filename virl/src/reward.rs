@@ -54,15 +54,9 @@ pub struct GoalReward {
 fn sq_dists(emb: &Tensor, goal: &[f32]) -> Result<Vec<f64>> {
     let (b, e) = emb.dims2()?;
     if e != goal.len() {
-        return Err(VirlError::input(format!(
-            "embeddings have {e} dims, the goal has {}",
-            goal.len()
-        )));
+        return Err(VirlError::input(format!("embeddings have {e} dims, the goal has {}", goal.len())));
     }
-    let v = emb
-        .to_dtype(candle_core::DType::F32)?
-        .flatten_all()?
-        .to_vec1::<f32>()?;
+    let v = emb.to_dtype(candle_core::DType::F32)?.flatten_all()?.to_vec1::<f32>()?;
     Ok((0..b)
         .map(|i| {
             v[i * e..(i + 1) * e]
@@ -98,10 +92,7 @@ impl GoalReward {
                 last.dims()
             )));
         }
-        let goal = last
-            .to_dtype(candle_core::DType::F32)?
-            .mean(0)?
-            .to_vec1::<f32>()?;
+        let goal = last.to_dtype(candle_core::DType::F32)?.mean(0)?.to_vec1::<f32>()?;
         let d = sq_dists(first, &goal)?;
         let scale = d.iter().map(|&x| form.apply(x)).sum::<f64>() / d.len() as f64;
         if !(scale.is_finite() && scale > 0.0) {
@@ -115,10 +106,7 @@ impl GoalReward {
 
     /// Rewards of `(b, e)` embeddings, `(b,)`.
     pub fn rewards(&self, emb: &Tensor) -> Result<Vec<f32>> {
-        Ok(sq_dists(emb, &self.goal)?
-            .into_iter()
-            .map(|d2| (-self.form.apply(d2) / self.scale) as f32)
-            .collect())
+        Ok(sq_dists(emb, &self.goal)?.into_iter().map(|d2| (-self.form.apply(d2) / self.scale) as f32).collect())
     }
 }
 
@@ -136,12 +124,7 @@ mod tests {
     fn squared_form_by_hand() {
         // last frames (2, 0) and (0, 2) -> g = (1, 1)
         // first frames (4, 5) -> d2 = 9 + 16 = 25 and (1, 1) -> 0: s = 12.5
-        let r = GoalReward::fit(
-            &t(vec![4., 5., 1., 1.], 2),
-            &t(vec![2., 0., 0., 2.], 2),
-            RewardForm::Squared,
-        )
-        .unwrap();
+        let r = GoalReward::fit(&t(vec![4., 5., 1., 1.], 2), &t(vec![2., 0., 0., 2.], 2), RewardForm::Squared).unwrap();
         assert_eq!(r.goal, vec![1.0, 1.0]);
         assert_eq!(r.scale, 12.5);
         // (4, 5): -25 / 12.5 = -2; (1, 2): -1 / 12.5 = -0.08; goal: 0
@@ -181,15 +164,9 @@ mod tests {
     #[test]
     fn degenerate_inputs_are_errors() {
         let same = t(vec![1., 2.], 1);
-        assert!(matches!(
-            GoalReward::fit(&same, &same, RewardForm::Squared),
-            Err(VirlError::InvalidInput(_))
-        ));
+        assert!(matches!(GoalReward::fit(&same, &same, RewardForm::Squared), Err(VirlError::InvalidInput(_))));
         let r = GoalReward::fit(&t(vec![0., 0.], 1), &same, RewardForm::Squared).unwrap();
-        assert!(matches!(
-            r.rewards(&t(vec![1., 2., 3.], 1)),
-            Err(VirlError::InvalidInput(_))
-        ));
+        assert!(matches!(r.rewards(&t(vec![1., 2., 3.], 1)), Err(VirlError::InvalidInput(_))));
         assert!(matches!(
             GoalReward::fit(&t(vec![0., 0., 0.], 1), &same, RewardForm::Squared),
             Err(VirlError::InvalidInput(_))
@@ -198,11 +175,7 @@ mod tests {
 
     #[test]
     fn serialises_as_plain_json() {
-        let r = GoalReward {
-            goal: vec![0.5, -1.0],
-            scale: 2.0,
-            form: RewardForm::LogSquared,
-        };
+        let r = GoalReward { goal: vec![0.5, -1.0], scale: 2.0, form: RewardForm::LogSquared };
         let s = serde_json::to_string(&r).unwrap();
         assert_eq!(s, r#"{"goal":[0.5,-1.0],"scale":2.0,"form":"log_squared"}"#);
         assert_eq!(serde_json::from_str::<GoalReward>(&s).unwrap(), r);

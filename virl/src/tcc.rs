@@ -43,9 +43,7 @@ fn scaled_similarity(x: &Tensor, y: &Tensor, temperature: f64) -> Result<Tensor>
     let rank = x.rank();
     let d = x.dim(D::Minus1)?;
     // (.., t, 1, d) - (.., 1, t, d) -> (.., t, t, d)
-    let diff = x
-        .unsqueeze(rank - 1)?
-        .broadcast_sub(&y.unsqueeze(rank - 2)?)?;
+    let diff = x.unsqueeze(rank - 1)?.broadcast_sub(&y.unsqueeze(rank - 2)?)?;
     let sq = diff.sqr()?.sum(D::Minus1)?;
     Ok((sq * (-1.0 / (d as f64 * temperature)))?)
 }
@@ -73,10 +71,7 @@ impl TccLoss {
         // (b, b, t, t): [i, j, a, c] = sim(u_ia, u_jc)
         let e_i = embs.unsqueeze(1)?; // (b, 1, t, d)
         let e_j = embs.unsqueeze(0)?; // (1, b, t, d)
-        let (e_i_b, e_j_b) = (
-            e_i.broadcast_as((b, b, t, embs.dim(2)?))?,
-            e_j.broadcast_as((b, b, t, embs.dim(2)?))?,
-        );
+        let (e_i_b, e_j_b) = (e_i.broadcast_as((b, b, t, embs.dim(2)?))?, e_j.broadcast_as((b, b, t, embs.dim(2)?))?);
         let sim_12 = scaled_similarity(&e_i_b, &e_j_b, temp)?;
         // (b, b, t, d): soft nearest neighbours of u_i's frames among u_j's
         let alpha = candle_nn::ops::softmax(&sim_12, D::Minus1)?;
@@ -85,23 +80,15 @@ impl TccLoss {
         let logits = scaled_similarity(&nn, &e_i_b, temp)?;
 
         // keep ordered pairs i != j, i-major like XIRL: (p, t, t)
-        let pairs: Vec<u32> = (0..b)
-            .flat_map(|i| {
-                (0..b)
-                    .filter(move |&j| j != i)
-                    .map(move |j| (i * b + j) as u32)
-            })
-            .collect();
+        let pairs: Vec<u32> =
+            (0..b).flat_map(|i| (0..b).filter(move |&j| j != i).map(move |j| (i * b + j) as u32)).collect();
         let p = pairs.len();
         let pair_idx = Tensor::from_vec(pairs.clone(), p, embs.device())?;
         let logits = logits.reshape((b * b, t, t))?.index_select(&pair_idx, 0)?;
 
         // (b, t) times, then (p, t): the times of each pair's first video i
-        let times = if self.cfg.normalize_indices {
-            steps.broadcast_div(&seq_lens.unsqueeze(1)?)?
-        } else {
-            steps.clone()
-        };
+        let times =
+            if self.cfg.normalize_indices { steps.broadcast_div(&seq_lens.unsqueeze(1)?)? } else { steps.clone() };
         let first: Vec<u32> = pairs.iter().map(|&q| q / b as u32).collect();
         let first = Tensor::from_vec(first, p, embs.device())?;
         let times = times.index_select(&first, 0)?; // (p, t)
@@ -113,10 +100,7 @@ impl TccLoss {
             TccVariant::RegressionMse => sq_err.mean_all()?,
             TccVariant::RegressionMseVar => {
                 // (p, t, t): (s_k - t_pred_a)^2
-                let dev = times
-                    .unsqueeze(1)?
-                    .broadcast_sub(&pred.unsqueeze(2)?)?
-                    .sqr()?;
+                let dev = times.unsqueeze(1)?.broadcast_sub(&pred.unsqueeze(2)?)?.sqr()?;
                 let var = (dev * &beta)?.sum(D::Minus1)?; // (p, t)
                 let log_var = var.log()?;
                 let lam = self.cfg.variance_lambda;
@@ -136,15 +120,9 @@ mod tests {
     fn inputs(b: usize, t: usize, d: usize, seed: u32) -> (Tensor, Tensor, Tensor) {
         let dev = &Device::Cpu;
         let v: Vec<f32> = (0..b * t * d)
-            .map(|i| {
-                (((i as u32).wrapping_mul(2654435761).wrapping_add(seed) >> 8) % 1000) as f32
-                    / 250.0
-                    - 2.0
-            })
+            .map(|i| (((i as u32).wrapping_mul(2654435761).wrapping_add(seed) >> 8) % 1000) as f32 / 250.0 - 2.0)
             .collect();
-        let steps: Vec<f32> = (0..b)
-            .flat_map(|_| (0..t).map(|k| (2 * k) as f32))
-            .collect();
+        let steps: Vec<f32> = (0..b).flat_map(|_| (0..t).map(|k| (2 * k) as f32)).collect();
         let lens: Vec<f32> = (0..b).map(|v| (2 * t + v) as f32).collect();
         (
             Tensor::from_vec(v, (b, t, d), dev).unwrap(),
@@ -161,17 +139,11 @@ mod tests {
     fn the_loss_ignores_a_common_translation_of_all_embeddings() {
         // sim depends on differences only
         for variant in [TccVariant::RegressionMse, TccVariant::RegressionMseVar] {
-            let loss = TccLoss::new(&TccConfig {
-                variant,
-                ..TccConfig::default()
-            });
+            let loss = TccLoss::new(&TccConfig { variant, ..TccConfig::default() });
             let (e, s, l) = inputs(3, 5, 4, 1);
             let shifted = (&e + 3.5).unwrap();
             let (a, b) = (value(&loss, &e, &s, &l), value(&loss, &shifted, &s, &l));
-            assert!(
-                (a - b).abs() < 1e-5 * a.abs().max(1.0),
-                "{variant:?}: {a} vs {b}"
-            );
+            assert!((a - b).abs() < 1e-5 * a.abs().max(1.0), "{variant:?}: {a} vs {b}");
         }
     }
 
@@ -182,10 +154,7 @@ mod tests {
         let (e, s, l) = inputs(3, 4, 2, 9);
         let idx = Tensor::from_vec(vec![2u32, 0, 1], 3, &Device::Cpu).unwrap();
         let p = |t: &Tensor| t.index_select(&idx, 0).unwrap();
-        let (a, b) = (
-            value(&loss, &e, &s, &l),
-            value(&loss, &p(&e), &p(&s), &p(&l)),
-        );
+        let (a, b) = (value(&loss, &e, &s, &l), value(&loss, &p(&e), &p(&s), &p(&l)));
         assert!((a - b).abs() < 1e-6, "{a} vs {b}");
     }
 
@@ -202,17 +171,11 @@ mod tests {
         assert!((value(&mse, &e, &s, &l) - want).abs() < 1e-6);
         // regression_mse_var: var = that same variance v for every frame, so the loss is
         // mean(se) / v + lambda ln v = 1 + lambda ln v
-        let var = TccLoss::new(&TccConfig {
-            variant: TccVariant::RegressionMseVar,
-            ..TccConfig::default()
-        });
+        let var = TccLoss::new(&TccConfig { variant: TccVariant::RegressionMseVar, ..TccConfig::default() });
         let want_var = 1.0 + 0.001 * want.ln();
         assert!((value(&var, &e, &s, &l) - want_var).abs() < 1e-5);
         // without normalisation the times are raw indices: variance 17.5 / 6
-        let raw = TccLoss::new(&TccConfig {
-            normalize_indices: false,
-            ..TccConfig::default()
-        });
+        let raw = TccLoss::new(&TccConfig { normalize_indices: false, ..TccConfig::default() });
         assert!((value(&raw, &e, &s, &l) - 17.5 / 6.0).abs() < 1e-5);
     }
 
@@ -220,15 +183,9 @@ mod tests {
     fn fewer_than_two_videos_or_mismatched_shapes_are_errors() {
         let loss = TccLoss::new(&TccConfig::default());
         let (e, s, l) = inputs(1, 4, 2, 0);
-        assert!(matches!(
-            loss.forward(&e, &s, &l),
-            Err(VirlError::InvalidInput(_))
-        ));
+        assert!(matches!(loss.forward(&e, &s, &l), Err(VirlError::InvalidInput(_))));
         let (e, s, _) = inputs(2, 4, 2, 0);
         let (_, _, l3) = inputs(3, 4, 2, 0);
-        assert!(matches!(
-            loss.forward(&e, &s, &l3),
-            Err(VirlError::InvalidInput(_))
-        ));
+        assert!(matches!(loss.forward(&e, &s, &l3), Err(VirlError::InvalidInput(_))));
     }
 }

@@ -72,11 +72,7 @@ impl TransformerConv {
         let hc = h * c;
         let lin_edge = candle_nn::linear_no_bias(e, hc, vb.pp("lin_edge"))?;
         let lin_skip = if cfg.root_weight {
-            Some(candle_nn::linear(
-                cfg.in_channels,
-                cfg.out_dim(),
-                vb.pp("lin_skip"),
-            )?)
+            Some(candle_nn::linear(cfg.in_channels, cfg.out_dim(), vb.pp("lin_skip"))?)
         } else {
             None
         };
@@ -101,10 +97,7 @@ impl TransformerConv {
     pub fn forward(&self, x: &Tensor, edge_attr: &Tensor, node_mask: &Tensor) -> Result<Tensor> {
         let (b, n, d) = x.dims3()?;
         let (h, c, e) = (self.cfg.heads, self.cfg.out_channels, self.cfg.edge_dim);
-        if d != self.cfg.in_channels
-            || edge_attr.dims() != [b, n, n, e]
-            || node_mask.dims() != [b, n]
-        {
+        if d != self.cfg.in_channels || edge_attr.dims() != [b, n, n, e] || node_mask.dims() != [b, n] {
             return Err(VirlError::input(format!(
                 "transformer conv: x {:?}, edge_attr {:?}, node_mask {:?} do not fit \
                  in_channels {} and edge_dim {e}",
@@ -127,11 +120,7 @@ impl TransformerConv {
         // (b, h, n, e): W_e^T q_i, then (b, n, h, e) x (b, n, e, n) -> (b, n, h, n) -> (b, h, n, n)
         let qe = q.broadcast_matmul(&self.w_edge.unsqueeze(0)?)?;
         let a_t = edge_attr.transpose(2, 3)?.contiguous()?;
-        let q_edge = qe
-            .transpose(1, 2)?
-            .contiguous()?
-            .matmul(&a_t)?
-            .transpose(1, 2)?;
+        let q_edge = qe.transpose(1, 2)?.contiguous()?.matmul(&a_t)?.transpose(1, 2)?;
         let logits = ((qk + q_edge)? / (c as f64).sqrt())?;
 
         // (b, 1, n, n): j is a neighbour of i when both are real and j != i.
@@ -142,9 +131,7 @@ impl TransformerConv {
             .broadcast_mul(&(1.0 - eye)?)?
             .unsqueeze(1)?;
         // non-neighbours get -1e9: exp underflows to exactly 0 next to any real logit
-        let masked = logits
-            .broadcast_mul(&adj)?
-            .broadcast_add(&((&adj - 1.0)? * 1e9)?)?;
+        let masked = logits.broadcast_mul(&adj)?.broadcast_add(&((&adj - 1.0)? * 1e9)?)?;
         let alpha = candle_nn::ops::softmax(&masked, D::Minus1)?.broadcast_mul(&adj)?;
 
         // (b, h, n, c): sum_j alpha_ij v_j
@@ -152,17 +139,10 @@ impl TransformerConv {
         // (b, n, h, n) x (b, n, n, e) -> (b, n, h, e) -> (b, h, n, e) x (1, h, e, c) -> (b, h, n, c)
         let agg_a = alpha.transpose(1, 2)?.contiguous()?.matmul(edge_attr)?;
         let w_edge_t = self.w_edge.transpose(1, 2)?.contiguous()?.unsqueeze(0)?;
-        let out_e = agg_a
-            .transpose(1, 2)?
-            .contiguous()?
-            .broadcast_matmul(&w_edge_t)?;
+        let out_e = agg_a.transpose(1, 2)?.contiguous()?.broadcast_matmul(&w_edge_t)?;
         // (b, n, h, c)
         let out = (out_v + out_e)?.transpose(1, 2)?;
-        let out = if self.cfg.concat {
-            out.contiguous()?.reshape((b, n, h * c))?
-        } else {
-            out.mean(2)?
-        };
+        let out = if self.cfg.concat { out.contiguous()?.reshape((b, n, h * c))? } else { out.mean(2)? };
         let out = match &self.lin_skip {
             Some(skip) => (out + skip.forward(x)?)?,
             None => out,

@@ -15,8 +15,7 @@ struct Fixture {
 }
 
 fn load() -> Fixture {
-    let path =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/graph_transformer.safetensors");
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/graph_transformer.safetensors");
     let bytes = std::fs::read(&path).unwrap();
     let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
     let meta = meta.metadata().clone().unwrap();
@@ -28,26 +27,14 @@ fn load() -> Fixture {
 
 /// The rows of real nodes of a padded `(b, n_max, d)` tensor, concatenated: `(total, d)`.
 fn real_rows(padded: &Tensor, sizes: &[usize]) -> Tensor {
-    let rows: Vec<Tensor> = sizes
-        .iter()
-        .enumerate()
-        .map(|(g, &n)| padded.get(g).unwrap().narrow(0, 0, n).unwrap())
-        .collect();
+    let rows: Vec<Tensor> =
+        sizes.iter().enumerate().map(|(g, &n)| padded.get(g).unwrap().narrow(0, 0, n).unwrap()).collect();
     Tensor::cat(&rows, 0).unwrap()
 }
 
 fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
     assert_eq!(a.dims(), b.dims());
-    (a - b)
-        .unwrap()
-        .abs()
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .max(0)
-        .unwrap()
-        .to_scalar::<f32>()
-        .unwrap()
+    (a - b).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap()
 }
 
 #[test]
@@ -67,10 +54,7 @@ fn transformer_conv_matches_torch_geometric_for_concat_mean_and_wide_edges() {
             edge_dim,
         };
         let conv = TransformerConv::new(&cfg, fx.vb.pp(name)).unwrap();
-        let edges = fx
-            .vb
-            .get_unchecked(&format!("edge_dense{edge_dim}"))
-            .unwrap();
+        let edges = fx.vb.get_unchecked(&format!("edge_dense{edge_dim}")).unwrap();
         let got = real_rows(&conv.forward(&x, &edges, &mask).unwrap(), &fx.sizes);
         let want = fx.vb.get_unchecked(&format!("{name}.out")).unwrap();
         let err = max_abs_diff(&got, &want);

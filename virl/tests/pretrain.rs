@@ -20,9 +20,7 @@ fn graphs_with_different_object_counts_embed_independently_of_their_batch() {
     let model = ckpt.model().unwrap();
     let one = common::graphs(32, &[0.3], 1); // 3 objects
     let three = common::graphs(32, &[0.6], 3); // 5 objects
-    let alone = model
-        .embed(&GraphBatch::new(&one, &Device::Cpu).unwrap())
-        .unwrap();
+    let alone = model.embed(&GraphBatch::new(&one, &Device::Cpu).unwrap()).unwrap();
     assert_eq!(alone.dims(), &[1, 8]);
     let both = GraphBatch::new(&[one, three].concat(), &Device::Cpu).unwrap();
     assert_eq!(both.num_nodes, vec![3, 5]);
@@ -68,10 +66,7 @@ fn the_loss_is_tcc_plus_weighted_reconstruction_and_reaches_every_part() {
         loss.tcc.to_scalar::<f32>().unwrap(),
         loss.rec.to_scalar::<f32>().unwrap(),
     );
-    assert!(
-        (total - (tcc + 0.25 * rec)).abs() < 1e-6,
-        "{total} vs {tcc} + 0.25 * {rec}"
-    );
+    assert!((total - (tcc + 0.25 * rec)).abs() < 1e-6, "{total} vs {tcc} + 0.25 * {rec}");
     assert!(tcc > 0.0 && rec > 0.0);
     let grads = loss.total.backward().unwrap();
     let data = ckpt.varmap.data().lock().unwrap();
@@ -84,22 +79,11 @@ fn the_loss_is_tcc_plus_weighted_reconstruction_and_reaches_every_part() {
         "decoder.fc.weight",
         "decoder.out.weight",
     ] {
-        let g = grads
-            .get(&data[name])
-            .unwrap_or_else(|| panic!("no gradient for {name}"));
-        let norm = g
-            .abs()
-            .unwrap()
-            .sum_all()
-            .unwrap()
-            .to_scalar::<f32>()
-            .unwrap();
+        let g = grads.get(&data[name]).unwrap_or_else(|| panic!("no gradient for {name}"));
+        let norm = g.abs().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap();
         assert!(norm > 0.0, "zero gradient for {name}");
     }
-    for name in [
-        "encoder.resnet.bn1.running_mean",
-        "encoder.resnet.layer1.0.bn1.running_var",
-    ] {
+    for name in ["encoder.resnet.bn1.running_mean", "encoder.resnet.layer1.0.bn1.running_var"] {
         assert!(grads.get(&data[name]).is_none(), "{name} must stay frozen");
     }
 }
@@ -110,22 +94,12 @@ fn a_few_adam_steps_lower_the_pretraining_loss() {
     let model = ckpt.model().unwrap();
     let batch = batch();
     let mut opt = candle_nn::AdamW::new_lr(ckpt.varmap.all_vars(), 3e-3).unwrap();
-    let first = model
-        .pretrain_loss(&batch)
-        .unwrap()
-        .total
-        .to_scalar::<f32>()
-        .unwrap();
+    let first = model.pretrain_loss(&batch).unwrap().total.to_scalar::<f32>().unwrap();
     for _ in 0..15 {
         let loss = model.pretrain_loss(&batch).unwrap();
         opt.backward_step(&loss.total).unwrap();
     }
-    let last = model
-        .pretrain_loss(&batch)
-        .unwrap()
-        .total
-        .to_scalar::<f32>()
-        .unwrap();
+    let last = model.pretrain_loss(&batch).unwrap().total.to_scalar::<f32>().unwrap();
     assert!(last < first, "loss {first} -> {last}");
 }
 
@@ -133,26 +107,13 @@ fn a_few_adam_steps_lower_the_pretraining_loss() {
 fn inconsistent_pretrain_batches_are_rejected() {
     let g = common::graphs(32, &[0.0, 0.5], 1);
     let dev = Device::Cpu;
-    let bad_len = PretrainBatch::new(
-        &[g.clone(), g.clone()],
-        &[vec![0, 1], vec![0, 9]],
-        &[5, 5],
-        &dev,
-    );
+    let bad_len = PretrainBatch::new(&[g.clone(), g.clone()], &[vec![0, 1], vec![0, 9]], &[5, 5], &dev);
     assert!(matches!(bad_len, Err(VirlError::InvalidInput(_))));
-    let ragged = PretrainBatch::new(
-        &[g.clone(), g[..1].to_vec()],
-        &[vec![0, 1], vec![0]],
-        &[5, 5],
-        &dev,
-    );
+    let ragged = PretrainBatch::new(&[g.clone(), g[..1].to_vec()], &[vec![0, 1], vec![0]], &[5, 5], &dev);
     assert!(matches!(ragged, Err(VirlError::InvalidInput(_))));
     let one_video = PretrainBatch::new(&[g], &[vec![0, 1]], &[5], &dev).unwrap();
     let model = tiny().model().unwrap();
-    assert!(matches!(
-        model.pretrain_loss(&one_video),
-        Err(VirlError::InvalidInput(_))
-    ));
+    assert!(matches!(model.pretrain_loss(&one_video), Err(VirlError::InvalidInput(_))));
 }
 
 #[test]
@@ -163,13 +124,8 @@ fn listing_the_objects_in_another_order_gives_the_same_embedding() {
     let mut reversed = boxes.clone();
     reversed.reverse();
     let mut g = virl::Graphify::new(0.0, 0).unwrap();
-    let graphs = vec![
-        g.frame(&frame, 32, 32, &boxes).unwrap(),
-        g.frame(&frame, 32, 32, &reversed).unwrap(),
-    ];
-    let emb = model
-        .embed(&GraphBatch::new(&graphs, &Device::Cpu).unwrap())
-        .unwrap();
+    let graphs = vec![g.frame(&frame, 32, 32, &boxes).unwrap(), g.frame(&frame, 32, 32, &reversed).unwrap()];
+    let emb = model.embed(&GraphBatch::new(&graphs, &Device::Cpu).unwrap()).unwrap();
     let (a, b) = (to_vec(&emb.get(0).unwrap()), to_vec(&emb.get(1).unwrap()));
     for (x, y) in a.iter().zip(&b) {
         assert!((x - y).abs() < 1e-5, "{a:?} vs {b:?}");
@@ -182,15 +138,12 @@ fn goal_reward_from_encoded_demonstrations_scores_starts_near_minus_one_and_goal
     let dev = Device::Cpu;
     let first = GraphBatch::new(&common::graphs(32, &[0.0, 0.05, 0.1], 1), &dev).unwrap();
     let last = GraphBatch::new(&common::graphs(32, &[1.0, 0.95, 0.9], 1), &dev).unwrap();
-    let reward = model
-        .goal_reward(&first, &last, virl::RewardForm::Squared)
-        .unwrap();
+    let reward = model.goal_reward(&first, &last, virl::RewardForm::Squared).unwrap();
     let r_first = reward.rewards(&model.embed(&first).unwrap()).unwrap();
     let mean: f32 = r_first.iter().sum::<f32>() / 3.0;
     assert!((mean + 1.0).abs() < 1e-5, "{r_first:?}");
     // the goal itself is the mean of the last embeddings: reward 0 there
-    let goal =
-        candle_core::Tensor::from_vec(reward.goal.clone(), (1, reward.goal.len()), &dev).unwrap();
+    let goal = candle_core::Tensor::from_vec(reward.goal.clone(), (1, reward.goal.len()), &dev).unwrap();
     assert_eq!(reward.rewards(&goal).unwrap(), vec![0.0]);
 }
 
@@ -206,10 +159,7 @@ fn the_paper_preset_builds_and_embeds_a_112_px_frame_to_512_dims() {
     assert_eq!(recon.dims(), &[1, 3, 28, 28]);
     // ResNet-18 without fc: 11,176,512 parameters, plus 9,600 running statistics
     let data = ckpt.varmap.data().lock().unwrap();
-    let resnet: usize = data
-        .iter()
-        .filter(|(k, _)| k.starts_with("encoder.resnet."))
-        .map(|(_, v)| v.as_tensor().elem_count())
-        .sum();
+    let resnet: usize =
+        data.iter().filter(|(k, _)| k.starts_with("encoder.resnet.")).map(|(_, v)| v.as_tensor().elem_count()).sum();
     assert_eq!(resnet, 11_176_512 + 9_600);
 }

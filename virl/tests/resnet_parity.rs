@@ -7,9 +7,7 @@ use candle_nn::VarBuilder;
 use virl::{ResNet, ResNetConfig};
 
 fn fixture(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures")
-        .join(name)
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures").join(name)
 }
 
 /// Largest |a - b| / max(1, |b|).
@@ -17,10 +15,7 @@ fn max_rel_err(a: &Tensor, b: &Tensor) -> f32 {
     let a = a.flatten_all().unwrap().to_vec1::<f32>().unwrap();
     let b = b.flatten_all().unwrap().to_vec1::<f32>().unwrap();
     assert_eq!(a.len(), b.len());
-    a.iter()
-        .zip(&b)
-        .map(|(x, y)| (x - y).abs() / y.abs().max(1.0))
-        .fold(0.0, f32::max)
+    a.iter().zip(&b).map(|(x, y)| (x - y).abs() / y.abs().max(1.0)).fold(0.0, f32::max)
 }
 
 /// Loads the fixture, runs the Rust ResNet with and without `fc`, compares to torch's outputs.
@@ -40,10 +35,7 @@ fn check_parity(path: &Path) {
     let err = max_rel_err(&logits, &want_logits);
     assert!(err < 1e-4, "logits differ from torch by {err}");
 
-    let cfg_no_fc = ResNetConfig {
-        num_classes: None,
-        ..cfg
-    };
+    let cfg_no_fc = ResNetConfig { num_classes: None, ..cfg };
     let no_fc = ResNet::new(&cfg_no_fc, vb.pp("model")).unwrap();
     let features = no_fc.forward(&x).unwrap();
     assert_eq!(features.dims(), want_features.dims());

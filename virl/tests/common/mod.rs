@@ -20,28 +20,16 @@ pub fn scene(size: usize, phase: f32, debris: usize) -> (Vec<u8>, Vec<ObjectBox>
     let x = 0.1 * s + phase * 0.6 * s;
     let agent = [x, 0.4 * s, x + 0.15 * s, 0.55 * s];
     paint(agent, [220, 30, 30]);
-    boxes.push(ObjectBox {
-        id: 0,
-        class: ObjectClass::Agent,
-        bbox_xyxy_px: agent,
-    });
+    boxes.push(ObjectBox { id: 0, class: ObjectClass::Agent, bbox_xyxy_px: agent });
     for k in 0..debris {
         let y = 0.2 * s + 0.25 * s * k as f32;
         let d = [x + 0.16 * s, y, x + 0.26 * s, y + 0.1 * s];
         paint(d, [30, 200, 30]);
-        boxes.push(ObjectBox {
-            id: 1 + k as u32,
-            class: ObjectClass::Debris,
-            bbox_xyxy_px: d,
-        });
+        boxes.push(ObjectBox { id: 1 + k as u32, class: ObjectClass::Debris, bbox_xyxy_px: d });
     }
     let goal = [0.8 * s, 0.0, s, s];
     paint(goal, [30, 30, 200]);
-    boxes.push(ObjectBox {
-        id: 99,
-        class: ObjectClass::Goal,
-        bbox_xyxy_px: goal,
-    });
+    boxes.push(ObjectBox { id: 99, class: ObjectClass::Goal, bbox_xyxy_px: goal });
     (frame, boxes)
 }
 
