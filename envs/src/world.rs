@@ -33,6 +33,10 @@ pub const DEBRIS_FLOOR_FORCE: f32 = 1.5;
 /// Debris floor friction: torque cap of the rotational damper.
 pub const DEBRIS_FLOOR_TORQUE: f32 = 0.1;
 
+/// Finger opening error below which the servo stops (rad).
+const FINGER_SNAP_RAD: f32 = 1e-4;
+/// Rest time after which a debris leaves the solver (rapier's default is 2 s).
+const DEBRIS_SLEEP_S: f32 = 0.1;
 const WALL_FRICTION: f32 = 0.8;
 const DEBRIS_FRICTION: f32 = 0.5;
 const ROBOT_FRICTION: f32 = 0.5;
@@ -71,6 +75,8 @@ pub struct World {
     /// Gripper: [right, left], each a compound of upper arm and forearm in the finger frame.
     finger_colliders: Vec<ColliderHandle>,
     finger_opening_rad: f32,
+    /// The opening the finger colliders are currently placed at.
+    finger_collider_rad: f32,
     finger_rate: f32,
     debris: Vec<RigidBodyHandle>,
     debris_colliders: Vec<ColliderHandle>,
@@ -182,6 +188,9 @@ impl World {
                 .collision_groups(groups(DEBRIS_GROUP, ROBOT_GROUP | DEBRIS_GROUP | WALL_GROUP));
             debris_colliders.push(phys.colliders.insert_with_parent(c, h, &mut phys.bodies));
             debris_inertia.push(phys.bodies[h].mass_properties().local_mprops.principal_inertia());
+            // The floor stops a free debris within a sub-step, so it can leave the solver almost
+            // at once; contact with anything awake wakes it again.
+            phys.bodies[h].activation_mut().time_until_sleep = DEBRIS_SLEEP_S;
             debris.push(h);
         }
 
@@ -191,6 +200,7 @@ impl World {
             robot,
             finger_colliders,
             finger_opening_rad: embodiment::FINGER_OPEN_RAD,
+            finger_collider_rad: embodiment::FINGER_OPEN_RAD,
             finger_rate: 0.0,
             debris,
             debris_colliders,
@@ -254,13 +264,19 @@ impl World {
             self.finger_opening_rad =
                 (self.finger_opening_rad + self.finger_rate * DT).clamp(0.0, embodiment::FINGER_OPEN_RAD);
         }
-        let moved = self.finger_rate != 0.0 && !blocked;
-        let err = target_rad - self.finger_opening_rad;
+        let mut err = target_rad - self.finger_opening_rad;
+        if err.abs() < FINGER_SNAP_RAD {
+            // Arrived: stop instead of creeping geometrically for ever.
+            self.finger_opening_rad = target_rad;
+            err = 0.0;
+        }
         self.finger_rate =
             (embodiment::FINGER_GAIN * err).clamp(-embodiment::FINGER_MAX_RATE, embodiment::FINGER_MAX_RATE);
-        if !moved {
+        // Each collider move costs rapier a broad-phase update: only when the opening changed.
+        if self.finger_opening_rad == self.finger_collider_rad {
             return;
         }
+        self.finger_collider_rad = self.finger_opening_rad;
         for (&h, side) in self.finger_colliders.iter().zip([1.0f32, -1.0]) {
             if let Some(c) = self.phys.colliders.get_mut(h) {
                 c.set_position_wrt_parent(finger_pose(side, self.finger_opening_rad));
