@@ -1,0 +1,39 @@
+"""The exception tree of ``virl``.
+
+Every error raised by the native module is a :class:`VirlError`. Errors caused by what the
+caller passed (a bad config, action, frame size, mask or seed array) also subclass
+:class:`ValueError`, so code that catches ``ValueError`` keeps working.
+
+This module imports nothing from the native extension: the extension looks these classes up
+by name when it maps a Rust ``EnvError``.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "ActionError",
+    "ConfigError",
+    "EpisodeOverError",
+    "InputError",
+    "VirlError",
+]
+
+
+class VirlError(Exception):
+    """Base class of every error raised by ``virl``."""
+
+
+class InputError(VirlError, ValueError):
+    """An argument was invalid (wrong shape, length, dtype or value)."""
+
+
+class ConfigError(InputError):
+    """An environment config is out of range or inconsistent, or a name is unknown."""
+
+
+class ActionError(InputError):
+    """An action had the wrong shape or dtype, or a non-finite value."""
+
+
+class EpisodeOverError(VirlError, RuntimeError):
+    """``step`` was called on an episode that already ended; call ``reset`` first."""

@@ -1,0 +1,133 @@
+"""``SweepToGoalEnv``: one Sweep-to-Goal environment as a ``gymnasium.Env``.
+
+Physics, reward, score, truncation, rendering and the spec all live in Rust
+(``virl._native.Env``); this class only adapts them to gymnasium.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.utils import EzPickle
+
+from virl import _native
+from virl.spaces import (
+    ObsType,
+    action_space,
+    as_action_array,
+    check_observation,
+    check_render_mode,
+    compose,
+    observation_space,
+)
+
+__all__ = ["SweepToGoalEnv"]
+
+
+class SweepToGoalEnv(gym.Env[ObsType, np.ndarray], EzPickle):
+    """Sweep the debris into the goal zone at the top of the arena.
+
+    Config arguments (``embodiment``, ``num_debris``, ``layout``, ``variant``, ``debris_shape``,
+    ``debris_colour``, ``goal_colour``, ``target_shape``, ``same_shape_k``, ``reward``,
+    ``max_episode_steps``) are those of ``virl._native.EnvConfig``; ``None`` takes the Rust default.
+    Episodes end by truncation only, after ``max_episode_steps`` steps (from the native spec:
+    100, long stick 50, unless set).
+
+    Args:
+        observation: ``"state"`` (float32 state vector), ``"pixels"`` (uint8 RGB frame) or
+            ``"both"`` (a Dict space with keys ``"state"`` and ``"pixels"``).
+        frame_size: side of the rendered frames in pixels (observations and ``render()``).
+        render_mode: ``None`` or ``"rgb_array"``.
+        with_boxes: add ``info["object_boxes"]``, the ground-truth boxes of the current frame.
+
+    ``info`` always carries ``eval_score`` (fraction of counted debris entirely in the goal) and
+    ``is_success`` (score 1). Pickling rebuilds the environment from its arguments.
+    """
+
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": None}
+
+    def __init__(
+        self,
+        *,
+        embodiment: str | None = None,
+        num_debris: int | None = None,
+        layout: str | None = None,
+        variant: str | None = None,
+        debris_shape: str | None = None,
+        debris_colour: str | None = None,
+        goal_colour: str | None = None,
+        target_shape: str | None = None,
+        same_shape_k: int | None = None,
+        reward: str | None = None,
+        max_episode_steps: int | None = None,
+        observation: str = "state",
+        frame_size: int = 112,
+        render_mode: str | None = None,
+        with_boxes: bool = False,
+    ) -> None:
+        kwargs = dict(locals())
+        kwargs.pop("self")
+        EzPickle.__init__(self, **kwargs)
+        self.observation = check_observation(observation)
+        check_render_mode(render_mode)
+        self.config = _native.EnvConfig(
+            embodiment=embodiment,
+            num_debris=num_debris,
+            layout=layout,
+            variant=variant,
+            debris_shape=debris_shape,
+            debris_colour=debris_colour,
+            goal_colour=goal_colour,
+            target_shape=target_shape,
+            same_shape_k=same_shape_k,
+            reward=reward,
+            max_episode_steps=max_episode_steps,
+        )
+        self.native = _native.Env(self.config, frame_size)
+        self.native_spec = self.native.spec
+        self.render_mode = render_mode
+        self.with_boxes = with_boxes
+        self.metadata = {**self.metadata, "render_fps": self.native_spec.steps_per_second}
+        self.observation_space = observation_space(self.native_spec, self.observation, frame_size)
+        self.action_space = action_space(self.native_spec)
+
+    @property
+    def max_episode_steps(self) -> int:
+        """Steps before truncation (from the native spec)."""
+        return self.native_spec.max_episode_steps
+
+    def _observe(self) -> ObsType:
+        states = self.native.state() if self.observation != "pixels" else None
+        frames = self.native.render() if self.observation != "state" else None
+        return compose(self.observation, states, frames)  # type: ignore[arg-type]
+
+    def _info(self) -> dict[str, Any]:
+        info: dict[str, Any] = {
+            "eval_score": self.native.eval_score,
+            "is_success": self.native.is_success,
+        }
+        if self.with_boxes:
+            info["object_boxes"] = self.native.object_boxes()
+        return info
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[ObsType, dict[str, Any]]:
+        """Starts an episode; a seed restarts the environment's random stream."""
+        super().reset(seed=seed)
+        self.native.reset(seed)
+        return self._observe(), self._info()
+
+    def step(self, action: Any) -> tuple[ObsType, float, bool, bool, dict[str, Any]]:
+        """One step; raises ``virl.ActionError`` for a malformed or non-finite action and
+        ``virl.EpisodeOverError`` after truncation without a reset."""
+        reward, _score, truncated = self.native.step(as_action_array(action))
+        return self._observe(), float(reward), False, bool(truncated), self._info()
+
+    def render(self) -> np.ndarray | None:  # type: ignore[override]
+        """The current frame (``render_mode="rgb_array"``), else None."""
+        if self.render_mode == "rgb_array":
+            return self.native.render()
+        return None

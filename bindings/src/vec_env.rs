@@ -1,0 +1,283 @@
+//! `virl._native.VecEnv`: a batch of environments stepped in parallel, GIL released.
+
+use crate::arrays::{read_f32, read_vec, slice, writable, zeros};
+use crate::config::{PyEnvConfig, PyEnvSpec};
+use crate::env::boxes_dict;
+use crate::error::VirlResult;
+use numpy::{PyArray1, PyArray2, PyArray4};
+use pyo3::prelude::*;
+use pyo3::types::PyList;
+use virl_envs::{AutoReset, Renderer, VecEnv, VecStepBuffers};
+
+type States<'py> = Bound<'py, PyArray2<f32>>;
+type Frames<'py> = Bound<'py, PyArray4<u8>>;
+type Flags<'py> = Bound<'py, PyArray1<bool>>;
+type Floats<'py> = Bound<'py, PyArray1<f32>>;
+
+/// What `VecEnv.step` returns: `(states, frames, rewards, scores, success, truncated,
+/// final_states, final_frames)`; frames are None without pixels, finals None unless `same_step`.
+type StepResult<'py> = (
+    States<'py>,
+    Option<Frames<'py>>,
+    Floats<'py>,
+    Floats<'py>,
+    Flags<'py>,
+    Flags<'py>,
+    Option<States<'py>>,
+    Option<Frames<'py>>,
+);
+
+/// `num_envs` environments sharing one config (Rust `virl_envs::VecEnv`); env `i` starts from
+/// seed `seed + i`. With `pixels`, reset and step also return `frame_size` px frames.
+#[pyclass(name = "VecEnv", module = "virl._native")]
+pub(crate) struct PyVecEnv {
+    vec: VecEnv,
+    frame_size: u32,
+    pixels: bool,
+}
+
+impl PyVecEnv {
+    fn n(&self) -> usize {
+        self.vec.num_envs()
+    }
+
+    fn new_states<'py>(&self, py: Python<'py>) -> States<'py> {
+        zeros(py, [self.n(), self.vec.spec().state_dim])
+    }
+
+    fn new_frames<'py>(&self, py: Python<'py>) -> Frames<'py> {
+        let s = self.frame_size as usize;
+        zeros(py, [self.n(), s, s, 3])
+    }
+}
+
+#[pymethods]
+impl PyVecEnv {
+    #[new]
+    #[pyo3(signature = (config, num_envs, seed=0, frame_size=112, pixels=true))]
+    fn new(
+        config: PyRef<'_, PyEnvConfig>,
+        num_envs: usize,
+        seed: u64,
+        frame_size: u32,
+        pixels: bool,
+    ) -> VirlResult<Self> {
+        Renderer::new(frame_size)?;
+        let vec = VecEnv::new(config.0.clone(), num_envs, seed)?;
+        Ok(Self {
+            vec,
+            frame_size,
+            pixels,
+        })
+    }
+
+    /// Resets the envs where `mask` (bool, `(n,)`) is true, all when None, reseeding env `i`
+    /// with `seeds[i]` (uint64, `(n,)`) if given. Returns every env's `(states, frames)`.
+    #[pyo3(signature = (mask=None, seeds=None))]
+    fn reset<'py>(
+        &mut self,
+        py: Python<'py>,
+        mask: Option<&Bound<'py, PyAny>>,
+        seeds: Option<&Bound<'py, PyAny>>,
+    ) -> VirlResult<(States<'py>, Option<Frames<'py>>)> {
+        let mask = read_vec::<bool>(mask, "reset mask", self.n())?;
+        let seeds = read_vec::<u64>(seeds, "seeds", self.n())?;
+        let (states, frames) = (
+            self.new_states(py),
+            self.pixels.then(|| self.new_frames(py)),
+        );
+        let (mut s_rw, mut f_rw) = (
+            writable(&states)?,
+            frames.as_ref().map(writable).transpose()?,
+        );
+        let (s, f) = (slice(&mut s_rw)?, f_rw.as_mut().map(slice).transpose()?);
+        let size = self.frame_size;
+        py.detach(|| {
+            self.vec
+                .reset(mask.as_deref(), seeds.as_deref(), s, f.map(|f| (f, size)))
+        })?;
+        Ok((states, frames))
+    }
+
+    /// Steps every env with its row of `actions` (float32, `(n, action_dim)`). With `same_step`,
+    /// envs whose episode ended are reset in the same call and `final_*` hold their last
+    /// observation (rows of other envs are copies of the returned observation).
+    #[pyo3(signature = (actions, same_step=false))]
+    fn step<'py>(
+        &mut self,
+        py: Python<'py>,
+        actions: &Bound<'py, PyAny>,
+        same_step: bool,
+    ) -> VirlResult<StepResult<'py>> {
+        let a = read_f32(actions, "actions", &[self.n(), self.vec.spec().action_dim])?;
+        let n = self.n();
+        let (states, frames) = (
+            self.new_states(py),
+            self.pixels.then(|| self.new_frames(py)),
+        );
+        let (rewards, scores) = (zeros::<f32, _, _>(py, n), zeros::<f32, _, _>(py, n));
+        let (success, truncated) = (zeros::<bool, _, _>(py, n), zeros::<bool, _, _>(py, n));
+        let final_states = same_step.then(|| self.new_states(py));
+        let final_frames = (same_step && self.pixels).then(|| self.new_frames(py));
+        let mut rw = StepViews::new(&states, &frames, &rewards, &scores, &success, &truncated)?;
+        let mut fin_s = final_states.as_ref().map(writable).transpose()?;
+        let mut fin_f = final_frames.as_ref().map(writable).transpose()?;
+        let finals = (
+            fin_s.as_mut().map(slice).transpose()?,
+            fin_f.as_mut().map(slice).transpose()?,
+        );
+        let (vec, size) = (&mut self.vec, self.frame_size);
+        let bufs = rw.buffers(size)?;
+        py.detach(|| step_batch(vec, &a, size, same_step, bufs, finals))?;
+        Ok((
+            states,
+            frames,
+            rewards,
+            scores,
+            success,
+            truncated,
+            final_states,
+            final_frames,
+        ))
+    }
+
+    /// Every env's current frame, without stepping: uint8 `(n, frame_size, frame_size, 3)`.
+    fn render<'py>(&mut self, py: Python<'py>) -> VirlResult<Frames<'py>> {
+        let (states, frames) = (self.new_states(py), self.new_frames(py));
+        let (mut s_rw, mut f_rw) = (writable(&states)?, writable(&frames)?);
+        let (s, f) = (slice(&mut s_rw)?, slice(&mut f_rw)?);
+        let (none, size) = (vec![false; self.n()], self.frame_size);
+        // A reset with an all-false mask only observes.
+        py.detach(|| self.vec.reset(Some(&none), None, s, Some((f, size))))?;
+        drop(f_rw);
+        Ok(frames)
+    }
+
+    /// Every env's ground-truth boxes of the current frame, as in `Env.object_boxes`.
+    fn object_boxes<'py>(&self, py: Python<'py>) -> VirlResult<Bound<'py, PyList>> {
+        let dicts = self
+            .vec
+            .envs()
+            .iter()
+            .map(|e| boxes_dict(py, &e.object_boxes(self.frame_size)));
+        Ok(PyList::new(py, dicts.collect::<VirlResult<Vec<_>>>()?)?)
+    }
+
+    /// Every env's current score.
+    fn eval_scores<'py>(&self, py: Python<'py>) -> Floats<'py> {
+        PyArray1::from_vec(py, self.vec.envs().iter().map(|e| e.eval_score()).collect())
+    }
+
+    #[getter]
+    fn num_envs(&self) -> usize {
+        self.n()
+    }
+    #[getter]
+    fn frame_size(&self) -> u32 {
+        self.frame_size
+    }
+    #[getter]
+    fn pixels(&self) -> bool {
+        self.pixels
+    }
+    #[getter]
+    fn spec(&self) -> PyEnvSpec {
+        PyEnvSpec(self.vec.spec().clone())
+    }
+    #[getter]
+    fn config(&self) -> PyEnvConfig {
+        PyEnvConfig(self.vec.envs()[0].config().clone())
+    }
+}
+
+/// Writable views of the per-step output arrays.
+struct StepViews<'py> {
+    states: numpy::PyReadwriteArray2<'py, f32>,
+    frames: Option<numpy::PyReadwriteArray4<'py, u8>>,
+    rewards: numpy::PyReadwriteArray1<'py, f32>,
+    scores: numpy::PyReadwriteArray1<'py, f32>,
+    success: numpy::PyReadwriteArray1<'py, bool>,
+    truncated: numpy::PyReadwriteArray1<'py, bool>,
+}
+
+impl<'py> StepViews<'py> {
+    fn new(
+        states: &States<'py>,
+        frames: &Option<Frames<'py>>,
+        rewards: &Floats<'py>,
+        scores: &Floats<'py>,
+        success: &Flags<'py>,
+        truncated: &Flags<'py>,
+    ) -> VirlResult<Self> {
+        Ok(Self {
+            states: writable(states)?,
+            frames: frames.as_ref().map(writable).transpose()?,
+            rewards: writable(rewards)?,
+            scores: writable(scores)?,
+            success: writable(success)?,
+            truncated: writable(truncated)?,
+        })
+    }
+
+    fn buffers(&mut self, size: u32) -> VirlResult<(VecStepBuffers<'_>, &mut [bool])> {
+        let frames = self.frames.as_mut().map(slice).transpose()?;
+        Ok((
+            VecStepBuffers {
+                states: slice(&mut self.states)?,
+                frames: frames.map(|f| (f, size)),
+                rewards: slice(&mut self.rewards)?,
+                scores: slice(&mut self.scores)?,
+                truncated: slice(&mut self.truncated)?,
+                final_states: None,
+            },
+            slice(&mut self.success)?,
+        ))
+    }
+}
+
+/// One batched step; with `same_step`, ended envs are reset after their final observation is
+/// copied out, so the final frame is kept too (Rust's `AutoReset::SameStep` keeps states only).
+fn step_batch(
+    vec: &mut VecEnv,
+    actions: &[f32],
+    size: u32,
+    same_step: bool,
+    (out, success): (VecStepBuffers<'_>, &mut [bool]),
+    (final_states, final_frames): (Option<&mut [f32]>, Option<&mut [u8]>),
+) -> VirlResult<()> {
+    let VecStepBuffers {
+        states,
+        mut frames,
+        rewards,
+        scores,
+        truncated,
+        ..
+    } = out;
+    let bufs = VecStepBuffers {
+        states: &mut *states,
+        frames: frames.as_mut().map(|(f, s)| (&mut **f, *s)),
+        rewards: &mut *rewards,
+        scores: &mut *scores,
+        truncated: &mut *truncated,
+        final_states: None,
+    };
+    vec.step(actions, AutoReset::Disabled, bufs)?;
+    for (ok, env) in success.iter_mut().zip(vec.envs()) {
+        *ok = env.is_success();
+    }
+    if same_step && truncated.iter().any(|&t| t) {
+        if let Some(fs) = final_states {
+            fs.copy_from_slice(states);
+        }
+        if let (Some(ff), Some((f, _))) = (final_frames, frames.as_ref()) {
+            ff.copy_from_slice(f);
+        }
+        vec.reset(
+            Some(truncated),
+            None,
+            states,
+            frames.map(|(f, _)| (f, size)),
+        )?;
+    }
+    Ok(())
+}
