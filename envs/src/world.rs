@@ -104,16 +104,9 @@ fn finger_pose(b: ([f32; 2], [f32; 2], f32)) -> Pose {
 impl World {
     /// Builds the world for an episode.
     pub fn new(emb: EmbodimentSpec, init: &EpisodeInit) -> Self {
-        let integration_parameters = IntegrationParameters {
-            dt: DT,
-            num_solver_iterations: 1,
-            ..IntegrationParameters::default()
-        };
-        let mut phys = PhysicsWorld {
-            gravity: Vector::ZERO,
-            integration_parameters,
-            ..PhysicsWorld::default()
-        };
+        let integration_parameters =
+            IntegrationParameters { dt: DT, num_solver_iterations: 1, ..IntegrationParameters::default() };
+        let mut phys = PhysicsWorld { gravity: Vector::ZERO, integration_parameters, ..PhysicsWorld::default() };
 
         let groups = |m: Group, f: Group| InteractionGroups::new(m, f, InteractionTestMode::And);
         let ground = phys.bodies.insert(RigidBodyBuilder::fixed());
