@@ -81,10 +81,7 @@ impl PyEnvConfig {
     }
 
     /// Pickles as `EnvConfig(**self.to_dict())`.
-    fn __getnewargs_ex__<'py>(
-        &self,
-        py: Python<'py>,
-    ) -> PyResult<(Bound<'py, PyTuple>, Bound<'py, PyDict>)> {
+    fn __getnewargs_ex__<'py>(&self, py: Python<'py>) -> PyResult<(Bound<'py, PyTuple>, Bound<'py, PyDict>)> {
         Ok((PyTuple::empty(py), self.to_dict(py)?))
     }
 
@@ -139,6 +136,16 @@ impl PyEnvSpec {
     #[getter]
     fn state_dim(&self) -> usize {
         self.0.state_dim
+    }
+    /// Lower bound of each state component.
+    #[getter]
+    fn state_low(&self) -> Vec<f32> {
+        self.0.state_bounds().0
+    }
+    /// Upper bound of each state component.
+    #[getter]
+    fn state_high(&self) -> Vec<f32> {
+        self.0.state_bounds().1
     }
     #[getter]
     fn max_episode_steps(&self) -> u32 {

@@ -21,10 +21,7 @@ impl PyEnv {
     #[pyo3(signature = (config, frame_size))]
     fn new(config: PyRef<'_, PyEnvConfig>, frame_size: u32) -> VirlResult<Self> {
         Renderer::new(frame_size)?;
-        Ok(Self {
-            env: SweepToGoalEnv::new(config.0.clone())?,
-            frame_size,
-        })
+        Ok(Self { env: SweepToGoalEnv::new(config.0.clone())?, frame_size })
     }
 
     /// Starts a new episode; with a seed the random stream restarts from it.
@@ -100,30 +97,15 @@ impl PyEnv {
 }
 
 /// Boxes as a dict of arrays and name lists.
-pub(crate) fn boxes_dict<'py>(
-    py: Python<'py>,
-    boxes: &[ObjectBox],
-) -> VirlResult<Bound<'py, PyDict>> {
+pub(crate) fn boxes_dict<'py>(py: Python<'py>, boxes: &[ObjectBox]) -> VirlResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     let ids: Vec<i64> = boxes.iter().map(|b| i64::from(b.id)).collect();
     let xyxy: Vec<[f32; 4]> = boxes.iter().map(|b| b.bbox_xyxy_px).collect();
     d.set_item("id", PyArray1::from_vec(py, ids))?;
-    d.set_item(
-        "class",
-        PyList::new(py, boxes.iter().map(|b| b.class.name()))?,
-    )?;
-    d.set_item(
-        "shape",
-        PyList::new(py, boxes.iter().map(|b| b.shape.map(|s| s.name())))?,
-    )?;
-    d.set_item(
-        "colour",
-        PyList::new(py, boxes.iter().map(|b| b.colour.map(|c| c.name())))?,
-    )?;
-    d.set_item(
-        "bbox_xyxy_px",
-        PyArray2::from_owned_array(py, xyxy_array(&xyxy)),
-    )?;
+    d.set_item("class", PyList::new(py, boxes.iter().map(|b| b.class.name()))?)?;
+    d.set_item("shape", PyList::new(py, boxes.iter().map(|b| b.shape.map(|s| s.name())))?)?;
+    d.set_item("colour", PyList::new(py, boxes.iter().map(|b| b.colour.map(|c| c.name())))?)?;
+    d.set_item("bbox_xyxy_px", PyArray2::from_owned_array(py, xyxy_array(&xyxy)))?;
     Ok(d)
 }
 

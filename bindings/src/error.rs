@@ -52,9 +52,7 @@ impl VirlErr {
 
 fn class_of(e: &EnvError) -> &'static str {
     match e {
-        EnvError::InvalidConfig(_) | EnvError::UnknownName { .. } | EnvError::FrameSize(_) => {
-            CONFIG
-        }
+        EnvError::InvalidConfig(_) | EnvError::UnknownName { .. } | EnvError::FrameSize(_) => CONFIG,
         EnvError::ActionLength { .. } | EnvError::NonFiniteAction { .. } => ACTION,
         EnvError::BufferSize { .. } => INPUT,
         EnvError::EpisodeOver { .. } => EPISODE_OVER,
@@ -64,12 +62,7 @@ fn class_of(e: &EnvError) -> &'static str {
 fn raise(py: Python<'_>, class: &str, msg: String) -> PyErr {
     static ERRORS: PyOnceLock<Py<PyModule>> = PyOnceLock::new();
     let module = ERRORS.get_or_try_init(py, || py.import("virl.errors").map(Bound::unbind));
-    match module.and_then(|m| {
-        m.bind(py)
-            .getattr(class)?
-            .cast_into::<PyType>()
-            .map_err(PyErr::from)
-    }) {
+    match module.and_then(|m| m.bind(py).getattr(class)?.cast_into::<PyType>().map_err(PyErr::from)) {
         Ok(ty) => PyErr::from_type(ty, msg),
         // Only reachable if the Python package is broken; still never a panic.
         Err(e) => PyRuntimeError::new_err(format!("{msg} (and virl.errors failed to load: {e})")),

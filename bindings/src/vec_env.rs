@@ -64,11 +64,7 @@ impl PyVecEnv {
     ) -> VirlResult<Self> {
         Renderer::new(frame_size)?;
         let vec = VecEnv::new(config.0.clone(), num_envs, seed)?;
-        Ok(Self {
-            vec,
-            frame_size,
-            pixels,
-        })
+        Ok(Self { vec, frame_size, pixels })
     }
 
     /// Resets the envs where `mask` (bool, `(n,)`) is true, all when None, reseeding env `i`
@@ -82,20 +78,11 @@ impl PyVecEnv {
     ) -> VirlResult<(States<'py>, Option<Frames<'py>>)> {
         let mask = read_vec::<bool>(mask, "reset mask", self.n())?;
         let seeds = read_vec::<u64>(seeds, "seeds", self.n())?;
-        let (states, frames) = (
-            self.new_states(py),
-            self.pixels.then(|| self.new_frames(py)),
-        );
-        let (mut s_rw, mut f_rw) = (
-            writable(&states)?,
-            frames.as_ref().map(writable).transpose()?,
-        );
+        let (states, frames) = (self.new_states(py), self.pixels.then(|| self.new_frames(py)));
+        let (mut s_rw, mut f_rw) = (writable(&states)?, frames.as_ref().map(writable).transpose()?);
         let (s, f) = (slice(&mut s_rw)?, f_rw.as_mut().map(slice).transpose()?);
         let size = self.frame_size;
-        py.detach(|| {
-            self.vec
-                .reset(mask.as_deref(), seeds.as_deref(), s, f.map(|f| (f, size)))
-        })?;
+        py.detach(|| self.vec.reset(mask.as_deref(), seeds.as_deref(), s, f.map(|f| (f, size))))?;
         Ok((states, frames))
     }
 
@@ -111,10 +98,7 @@ impl PyVecEnv {
     ) -> VirlResult<StepResult<'py>> {
         let a = read_f32(actions, "actions", &[self.n(), self.vec.spec().action_dim])?;
         let n = self.n();
-        let (states, frames) = (
-            self.new_states(py),
-            self.pixels.then(|| self.new_frames(py)),
-        );
+        let (states, frames) = (self.new_states(py), self.pixels.then(|| self.new_frames(py)));
         let (rewards, scores) = (zeros::<f32, _, _>(py, n), zeros::<f32, _, _>(py, n));
         let (success, truncated) = (zeros::<bool, _, _>(py, n), zeros::<bool, _, _>(py, n));
         let final_states = same_step.then(|| self.new_states(py));
@@ -122,23 +106,11 @@ impl PyVecEnv {
         let mut rw = StepViews::new(&states, &frames, &rewards, &scores, &success, &truncated)?;
         let mut fin_s = final_states.as_ref().map(writable).transpose()?;
         let mut fin_f = final_frames.as_ref().map(writable).transpose()?;
-        let finals = (
-            fin_s.as_mut().map(slice).transpose()?,
-            fin_f.as_mut().map(slice).transpose()?,
-        );
+        let finals = (fin_s.as_mut().map(slice).transpose()?, fin_f.as_mut().map(slice).transpose()?);
         let (vec, size) = (&mut self.vec, self.frame_size);
         let bufs = rw.buffers(size)?;
         py.detach(|| step_batch(vec, &a, size, same_step, bufs, finals))?;
-        Ok((
-            states,
-            frames,
-            rewards,
-            scores,
-            success,
-            truncated,
-            final_states,
-            final_frames,
-        ))
+        Ok((states, frames, rewards, scores, success, truncated, final_states, final_frames))
     }
 
     /// Every env's current frame, without stepping: uint8 `(n, frame_size, frame_size, 3)`.
@@ -155,11 +127,7 @@ impl PyVecEnv {
 
     /// Every env's ground-truth boxes of the current frame, as in `Env.object_boxes`.
     fn object_boxes<'py>(&self, py: Python<'py>) -> VirlResult<Bound<'py, PyList>> {
-        let dicts = self
-            .vec
-            .envs()
-            .iter()
-            .map(|e| boxes_dict(py, &e.object_boxes(self.frame_size)));
+        let dicts = self.vec.envs().iter().map(|e| boxes_dict(py, &e.object_boxes(self.frame_size)));
         Ok(PyList::new(py, dicts.collect::<VirlResult<Vec<_>>>()?)?)
     }
 
@@ -245,14 +213,7 @@ fn step_batch(
     (out, success): (VecStepBuffers<'_>, &mut [bool]),
     (final_states, final_frames): (Option<&mut [f32]>, Option<&mut [u8]>),
 ) -> VirlResult<()> {
-    let VecStepBuffers {
-        states,
-        mut frames,
-        rewards,
-        scores,
-        truncated,
-        ..
-    } = out;
+    let VecStepBuffers { states, mut frames, rewards, scores, truncated, .. } = out;
     let bufs = VecStepBuffers {
         states: &mut *states,
         frames: frames.as_mut().map(|(f, s)| (&mut **f, *s)),
@@ -272,12 +233,7 @@ fn step_batch(
         if let (Some(ff), Some((f, _))) = (final_frames, frames.as_ref()) {
             ff.copy_from_slice(f);
         }
-        vec.reset(
-            Some(truncated),
-            None,
-            states,
-            frames.map(|(f, _)| (f, size)),
-        )?;
+        vec.reset(Some(truncated), None, states, frames.map(|(f, _)| (f, size)))?;
     }
     Ok(())
 }

@@ -66,3 +66,43 @@ impl EnvSpec {
         }
     }
 }
+
+impl EnvSpec {
+    /// Lower and upper bound of every state component (`state_dim` each), from the layout
+    /// above: positions lie in the arena, cos/sin in [-1, 1], normalised distances in
+    /// [0, arena diagonal / 2.828], finger width and target flags in [0, 1].
+    pub fn state_bounds(&self) -> (Vec<f32>, Vec<f32>) {
+        use crate::observation::DIST_NORM;
+        use crate::world::ARENA_HALF;
+        let n = self.num_debris;
+        let max_dist = 2.0 * std::f32::consts::SQRT_2 * ARENA_HALF / DIST_NORM;
+        let (mut low, mut high) = (vec![0.0; self.state_dim], vec![1.0; self.state_dim]);
+        low[..2 + 2 * n].fill(-ARENA_HALF);
+        high[..2 + 2 * n].fill(ARENA_HALF);
+        low[2 + 2 * n..4 + 2 * n].fill(-1.0);
+        high[4 + 2 * n..4 + 4 * n].fill(max_dist);
+        (low, high)
+    }
+}
+
+#[cfg(test)]
+mod state_bounds_tests {
+    use crate::{Embodiment, EnvConfig, SweepToGoalEnv};
+
+    #[test]
+    fn random_rollouts_stay_within_state_bounds() {
+        for emb in Embodiment::ALL {
+            let mut env = SweepToGoalEnv::new(EnvConfig::new(*emb, 4)).unwrap();
+            let (low, high) = env.spec().state_bounds();
+            let mut x = 0.37f32;
+            for step in 0..env.spec().max_episode_steps {
+                x = (x * 997.0 + 0.123).fract();
+                let a = [2.0 * x - 1.0, if step % 20 < 10 { 1.0 } else { -1.0 }, x];
+                env.step(&a[..env.spec().action_dim]).unwrap();
+                for (i, v) in env.state().iter().enumerate() {
+                    assert!(low[i] <= *v && *v <= high[i], "{emb:?} component {i} = {v}");
+                }
+            }
+        }
+    }
+}

@@ -36,8 +36,10 @@ def check_render_mode(render_mode: str | None) -> None:
 
 
 def state_space(spec: EnvSpec) -> spaces.Box:
-    """The state vector's space (unbounded float32, ``(state_dim,)``)."""
-    return spaces.Box(-np.inf, np.inf, shape=(spec.state_dim,), dtype=np.float32)
+    """The state vector's space (float32, ``(state_dim,)``, bounds from the spec)."""
+    low = np.asarray(spec.state_low, dtype=np.float32)
+    high = np.asarray(spec.state_high, dtype=np.float32)
+    return spaces.Box(low, high, dtype=np.float32)
 
 
 def pixels_space(frame_size: int) -> spaces.Box:
@@ -69,7 +71,9 @@ def as_action_array(action: Any) -> np.ndarray:
         raise ActionError(f"action is not an array of numbers: {e}") from e
     if arr.dtype.kind not in "fiu":
         raise ActionError(f"action must hold real numbers; got dtype {arr.dtype}")
-    return np.ascontiguousarray(arr, dtype=np.float32)
+    # Values beyond float32's range become inf, which the native check then rejects.
+    with np.errstate(over="ignore"):
+        return np.ascontiguousarray(arr, dtype=np.float32)
 
 
 def compose(
