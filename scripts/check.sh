@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The project's one check script: what CI runs and what a developer runs before pushing.
-# Installs what it needs (cargo fetch; a Python venv with the pinned test dependencies) and runs
-# formatting, lints, docs and every test suite.
+# Installs what it needs (cargo fetch; a Python venv, .venv, with the pinned test dependencies of
+# requirements-test.txt) and runs formatting, lints, docs, stub checks and every test suite.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -19,3 +19,38 @@ cargo test --workspace --locked
 
 echo "== rust: docs"
 RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps --locked
+
+# ---------------------------------------------------------------------------------------------
+# Python: the `virl` wheel (bindings/) against the pinned test dependencies.
+PYTHON="${PYTHON:-python3}"
+ROOT="$(pwd)"
+VENV="$ROOT/.venv"
+
+echo "== python: venv and pinned test dependencies"
+if [ ! -x "$VENV/bin/python" ]; then
+    "$PYTHON" -m venv "$VENV"
+fi
+"$VENV/bin/python" -m pip install --quiet --disable-pip-version-check -r requirements-test.txt
+
+echo "== python: build and install the wheel (release)"
+WHEELS="$(mktemp -d)"
+"$VENV/bin/maturin" build --release --locked --quiet --out "$WHEELS" --interpreter "$VENV/bin/python"
+"$VENV/bin/python" -m pip install --quiet --disable-pip-version-check --force-reinstall --no-deps "$WHEELS"/virl-*.whl
+rm -rf "$WHEELS"
+
+echo "== python: stubs (stubtest) and types (mypy)"
+# Run from outside the repo so the installed wheel, not bindings/python, is what gets imported.
+(cd "$(mktemp -d)" && "$VENV/bin/python" -m mypy.stubtest virl._native)
+"$VENV/bin/python" -m mypy bindings/python/virl
+
+echo "== python: tests"
+# pytest exits 5 when it collects no test: that must fail the check, not pass it.
+set +e
+"$VENV/bin/python" -m pytest -p no:cacheprovider tests
+rc=$?
+set -e
+if [ "$rc" -eq 5 ]; then
+    echo "pytest collected no tests" >&2
+    exit 1
+fi
+[ "$rc" -eq 0 ] || exit "$rc"

@@ -1,9 +1,24 @@
 """Type stubs of the native extension ``virl._native`` (checked by ``mypy.stubtest``)."""
 
-from typing import Any
+from typing import Any, final
 
 import numpy as np
 from numpy.typing import NDArray
+
+__all__ = [
+    "EnvConfig",
+    "EnvSpec",
+    "Env",
+    "VecEnv",
+    "MAX_DEBRIS",
+    "EMBODIMENTS",
+    "VARIANTS",
+    "LAYOUTS",
+    "DEBRIS_SHAPES",
+    "COLOURS",
+    "REWARDS",
+    "__version__",
+]
 
 __version__: str
 MAX_DEBRIS: int
@@ -14,6 +29,7 @@ DEBRIS_SHAPES: list[str]
 COLOURS: list[str]
 REWARDS: list[str]
 
+@final
 class EnvSpec:
     @property
     def action_dim(self) -> int: ...
@@ -38,6 +54,7 @@ class EnvSpec:
     @property
     def num_objects(self) -> int: ...
 
+@final
 class EnvConfig:
     def __new__(
         cls,
@@ -70,6 +87,7 @@ class EnvConfig:
     @property
     def max_episode_steps(self) -> int | None: ...
 
+@final
 class Env:
     def __new__(cls, config: EnvConfig, frame_size: int) -> Env: ...
     def reset(self, seed: int | None = None) -> None: ...
@@ -92,6 +110,7 @@ class Env:
     @property
     def config(self) -> EnvConfig: ...
 
+@final
 class VecEnv:
     def __new__(
         cls,

@@ -124,7 +124,6 @@ class SweepToGoalVecEnv(VectorEnv[ObsType, np.ndarray, np.ndarray], EzPickle):
         self.single_action_space = action_space(self.native_spec)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
-        self._all = np.ones(num_envs, dtype=bool)
 
     @property
     def max_episode_steps(self) -> int:
@@ -141,7 +140,7 @@ class SweepToGoalVecEnv(VectorEnv[ObsType, np.ndarray, np.ndarray], EzPickle):
     def _boxes(self, info: dict[str, Any]) -> dict[str, Any]:
         if self.with_boxes:
             info["object_boxes"] = tuple(self.native.object_boxes())
-            info["_object_boxes"] = self._all
+            info["_object_boxes"] = np.ones(self.num_envs, dtype=bool)
         return info
 
     def reset(
@@ -171,11 +170,12 @@ class SweepToGoalVecEnv(VectorEnv[ObsType, np.ndarray, np.ndarray], EzPickle):
         terminated = np.zeros(self.num_envs, dtype=bool)
         info: dict[str, Any] = {
             "eval_score": scores,
-            "_eval_score": self._all,
+            "_eval_score": np.ones(self.num_envs, dtype=bool),
             "is_success": success,
-            "_is_success": self._all,
+            "_is_success": np.ones(self.num_envs, dtype=bool),
         }
         if same_step and truncated.any():
+            assert fin_s is not None
             final_obs = np.full(self.num_envs, None, dtype=object)
             for i in np.flatnonzero(truncated):
                 final_obs[i] = compose(

@@ -1,0 +1,91 @@
+"""Vector-env throughput from Python vs the pure-Rust figure, printed as JSON.
+
+    python benchmarks/python_vec_env.py                # Python only
+    python benchmarks/python_vec_env.py --rust         # also runs the Rust `throughput` example
+
+Steps ``gym.make_vec(id, num_envs=N, observation="pixels", frame_size=112,
+autoreset_mode="same_step")`` with uniform random actions (pre-drawn, cycled) for N = 1, 8, 32,
+``--steps`` environment steps in total per N (after a warm-up), and reports env steps/s. With
+``--rust`` it runs ``cargo run --release -p virl-envs --example throughput`` with the same
+embodiment, debris, frame size, step count and N, and the Python overhead
+``1 - python_steps_per_s / rust_steps_per_s``. Build the wheel in release mode first
+(``pip install .`` or ``maturin develop --release``): a debug build measures the debug build.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+import virl  # noqa: F401  (registers the ids)
+
+
+def python_steps_per_s(args: argparse.Namespace, n: int) -> dict[str, Any]:
+    envs = gym.make_vec(
+        f"VIRL-SweepToGoal-{args.debris}debris",
+        num_envs=n,
+        embodiment=args.embodiment,
+        observation="pixels",
+        frame_size=args.render,
+        autoreset_mode="same_step",
+    )
+    envs.reset(seed=0)
+    rng = np.random.default_rng(1)
+    actions = rng.uniform(-1, 1, size=(64, *envs.action_space.shape)).astype(np.float32)
+    batches = -(-args.steps // n)
+    for i in range(min(batches, 200) // 10 + 1):  # warm-up
+        envs.step(actions[i % 64])
+    start = time.perf_counter()
+    for i in range(batches):
+        obs, *_ = envs.step(actions[i % 64])
+    secs = time.perf_counter() - start
+    assert obs.shape == (n, args.render, args.render, 3)
+    envs.close()
+    steps = batches * n
+    return {"envs": n, "steps": steps, "seconds": round(secs, 4), "steps_per_s": round(steps / secs, 1)}
+
+
+def rust_steps_per_s(args: argparse.Namespace, n: int) -> dict[str, Any]:
+    cmd = [
+        "cargo", "run", "--release", "--quiet", "-p", "virl-envs", "--example", "throughput", "--",
+        "--embodiment", args.embodiment, "--debris", str(args.debris), "--render", str(args.render),
+        "--steps", str(args.steps), "--envs", str(n),
+    ]  # fmt: skip
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    out = subprocess.run(cmd, cwd=root, check=True, capture_output=True, text=True).stdout
+    return dict(json.loads(out.strip().splitlines()[-1]))
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--embodiment", default="gripper")
+    p.add_argument("--debris", type=int, default=3)
+    p.add_argument("--render", type=int, default=112)
+    p.add_argument("--steps", type=int, default=20000)
+    p.add_argument("--envs", type=int, nargs="+", default=[1, 8, 32])
+    p.add_argument("--rust", action="store_true", help="also time the pure-Rust example")
+    args = p.parse_args()
+    results = []
+    for n in args.envs:
+        row: dict[str, Any] = {"python": python_steps_per_s(args, n)}
+        if args.rust:
+            row["rust"] = rust_steps_per_s(args, n)
+            ratio = row["python"]["steps_per_s"] / row["rust"]["steps_per_s"]
+            row["python_overhead"] = round(1.0 - ratio, 4)
+        results.append({"envs": n, **row})
+    print(json.dumps({
+        "embodiment": args.embodiment, "debris": args.debris, "render": args.render,
+        "python": sys.version.split()[0], "cores": os.cpu_count(), "results": results,
+    }))  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
