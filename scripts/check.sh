@@ -32,6 +32,10 @@ if [ ! -x "$VENV/bin/python" ]; then
 fi
 "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check -r requirements-test.txt
 
+echo "== python: lint and format (ruff)"
+"$VENV/bin/ruff" check bindings/python tests benchmarks
+"$VENV/bin/ruff" format --check bindings/python tests benchmarks
+
 echo "== python: build and install the wheel (release)"
 WHEELS="$(mktemp -d)"
 "$VENV/bin/maturin" build --release --locked --quiet --out "$WHEELS" --interpreter "$VENV/bin/python"

@@ -42,7 +42,7 @@ def flat(items: list[Any]) -> list[np.ndarray]:
 
 def same(a: list[Any], b: list[Any]) -> bool:
     fa, fb = flat(a), flat(b)
-    return len(fa) == len(fb) and all(np.array_equal(x, y) for x, y in zip(fa, fb))
+    return len(fa) == len(fb) and all(np.array_equal(x, y) for x, y in zip(fa, fb, strict=True))
 
 
 @pytest.fixture(params=ALL_IDS)

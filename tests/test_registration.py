@@ -26,9 +26,7 @@ def test_every_k_debris_id_is_registered() -> None:
 
 @pytest.mark.parametrize("observation", OBSERVATIONS)
 def test_check_env_passes_without_warnings(env_id: str, observation: str) -> None:
-    env = gym.make(
-        env_id, observation=observation, frame_size=SMALL, render_mode="rgb_array"
-    )
+    env = gym.make(env_id, observation=observation, frame_size=SMALL, render_mode="rgb_array")
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         check_env(env.unwrapped)

@@ -7,10 +7,10 @@ import pytest
 import torch
 
 pytest.importorskip("torchrl")
-from torchrl.envs import GymWrapper  # noqa: E402
-from torchrl.envs.utils import check_env_specs  # noqa: E402
+from torchrl.envs import GymWrapper
+from torchrl.envs.utils import check_env_specs
 
-from conftest import SMALL  # noqa: E402
+from conftest import SMALL
 
 
 @pytest.mark.parametrize("observation", ["state", "pixels", "both"])
@@ -23,9 +23,7 @@ def test_gym_wrapper_check_env_specs(observation: str) -> None:
 
 
 def test_gym_wrapper_same_step_check_env_specs() -> None:
-    env = GymWrapper(
-        gym.make_vec("VIRL-SweepToGoal-2debris", num_envs=2, autoreset_mode="same_step")
-    )
+    env = GymWrapper(gym.make_vec("VIRL-SweepToGoal-2debris", num_envs=2, autoreset_mode="same_step"))
     check_env_specs(env, seed=0)
 
 

@@ -48,7 +48,9 @@ def test_same_step_autoreset() -> None:
         autoreset_mode="same_step",
     )
     obs, _ = envs.reset(seed=3)
-    reference = gym.make("VIRL-SweepToGoal-2debris", observation="both", frame_size=SMALL, max_episode_steps=5)
+    reference = gym.make(
+        "VIRL-SweepToGoal-2debris", observation="both", frame_size=SMALL, max_episode_steps=5
+    )
     ref_obs, _ = reference.reset(seed=3)
     actions = np.full((2, 3), 0.7, dtype=np.float32)
     for t in range(1, 6):

@@ -6,17 +6,17 @@ import numpy as np
 from numpy.typing import NDArray
 
 __all__ = [
+    "COLOURS",
+    "DEBRIS_SHAPES",
+    "EMBODIMENTS",
+    "LAYOUTS",
+    "MAX_DEBRIS",
+    "REWARDS",
+    "VARIANTS",
+    "Env",
     "EnvConfig",
     "EnvSpec",
-    "Env",
     "VecEnv",
-    "MAX_DEBRIS",
-    "EMBODIMENTS",
-    "VARIANTS",
-    "LAYOUTS",
-    "DEBRIS_SHAPES",
-    "COLOURS",
-    "REWARDS",
     "__version__",
 ]
 

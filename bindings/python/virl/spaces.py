@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any, Literal, Union
+from typing import Any, Literal
 
 import numpy as np
 from gymnasium import spaces
@@ -15,15 +15,13 @@ Observation = Literal["state", "pixels", "both"]
 OBSERVATIONS: tuple[Observation, ...] = ("state", "pixels", "both")
 RENDER_MODES: tuple[str, ...] = ("rgb_array",)
 
-ObsType = Union[np.ndarray, dict[str, np.ndarray]]
+ObsType = np.ndarray | dict[str, np.ndarray]
 
 
 def check_observation(observation: str) -> Observation:
     """Checks an ``observation`` argument."""
     if observation not in OBSERVATIONS:
-        raise ConfigError(
-            f"unknown observation {observation!r}; expected one of: {', '.join(OBSERVATIONS)}"
-        )
+        raise ConfigError(f"unknown observation {observation!r}; expected one of: {', '.join(OBSERVATIONS)}")
     return observation  # type: ignore[return-value]
 
 
@@ -76,9 +74,7 @@ def as_action_array(action: Any) -> np.ndarray:
         return np.ascontiguousarray(arr, dtype=np.float32)
 
 
-def compose(
-    observation: Observation, states: np.ndarray, frames: np.ndarray | None
-) -> ObsType:
+def compose(observation: Observation, states: np.ndarray, frames: np.ndarray | None) -> ObsType:
     """The observation from a native call's states and frames."""
     if observation == "state":
         return states

@@ -46,7 +46,7 @@ class SweepToGoalEnv(gym.Env[ObsType, np.ndarray], EzPickle):
     ``is_success`` (score 1). Pickling rebuilds the environment from its arguments.
     """
 
-    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": None}
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": None}  # noqa: RUF012
 
     def __init__(
         self,

@@ -9,9 +9,9 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from gymnasium.vector.utils import batch_space
 from gymnasium.utils import EzPickle
 from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
 
 from virl import _native
 from virl.errors import ConfigError
@@ -60,7 +60,7 @@ class SweepToGoalVecEnv(VectorEnv[ObsType, np.ndarray, np.ndarray], EzPickle):
     ``SweepToGoalEnv``.
     """
 
-    metadata: dict[str, Any] = {
+    metadata: dict[str, Any] = {  # noqa: RUF012
         "render_modes": ["rgb_array"],
         "render_fps": None,
         "autoreset_mode": AutoresetMode.DISABLED,
@@ -106,9 +106,7 @@ class SweepToGoalVecEnv(VectorEnv[ObsType, np.ndarray, np.ndarray], EzPickle):
             reward=reward,
             max_episode_steps=max_episode_steps,
         )
-        self.native = _native.VecEnv(
-            self.config, num_envs, 0, frame_size, self.observation != "state"
-        )
+        self.native = _native.VecEnv(self.config, num_envs, 0, frame_size, self.observation != "state")
         self.native_spec = self.native.spec
         self.num_envs = num_envs
         self.render_mode = render_mode
@@ -118,9 +116,7 @@ class SweepToGoalVecEnv(VectorEnv[ObsType, np.ndarray, np.ndarray], EzPickle):
             "render_fps": self.native_spec.steps_per_second,
             "autoreset_mode": self.autoreset_mode,
         }
-        self.single_observation_space = observation_space(
-            self.native_spec, self.observation, frame_size
-        )
+        self.single_observation_space = observation_space(self.native_spec, self.observation, frame_size)
         self.single_action_space = action_space(self.native_spec)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
@@ -158,9 +154,7 @@ class SweepToGoalVecEnv(VectorEnv[ObsType, np.ndarray, np.ndarray], EzPickle):
         states, frames = self.native.reset(mask, self._seeds(seed))
         return compose(self.observation, states, frames), self._boxes({})
 
-    def step(
-        self, actions: Any
-    ) -> tuple[ObsType, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+    def step(self, actions: Any) -> tuple[ObsType, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """Steps every env once (one native call, GIL released)."""
         same_step = self.autoreset_mode == AutoresetMode.SAME_STEP
         states, frames, rewards, scores, success, truncated, fin_s, fin_f = self.native.step(
