@@ -5,7 +5,8 @@
 
 Steps ``gym.make_vec(id, num_envs=N, observation="pixels", frame_size=112,
 autoreset_mode="same_step")`` with uniform random actions (pre-drawn, cycled) for N = 1, 8, 32,
-``--steps`` environment steps in total per N (after a warm-up), and reports env steps/s. With
+``--steps`` environment steps in total per N (after a warm-up), and reports env steps/s, best of
+``--repeat`` trials (trials of Python and Rust alternate, so that other load hits both). With
 ``--rust`` it runs ``cargo run --release -p virl-envs --example throughput`` with the same
 embodiment, debris, frame size, step count and N, and the Python overhead
 ``1 - python_steps_per_s / rust_steps_per_s``. Build the wheel in release mode first
@@ -72,18 +73,31 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=20000)
     p.add_argument("--envs", type=int, nargs="+", default=[1, 8, 32])
     p.add_argument("--rust", action="store_true", help="also time the pure-Rust example")
+    p.add_argument("--repeat", type=int, default=5, help="trials per figure; the best one is kept")
     args = p.parse_args()
     results = []
     for n in args.envs:
-        row: dict[str, Any] = {"python": python_steps_per_s(args, n)}
+        # Trials alternate between Python and Rust so that load from other processes hits both;
+        # the best (least disturbed) trial of each is reported.
+        py_trials, rust_trials = [], []
+        for _ in range(args.repeat):
+            py_trials.append(python_steps_per_s(args, n))
+            if args.rust:
+                rust_trials.append(rust_steps_per_s(args, n))
+        row: dict[str, Any] = {
+            "python": max(py_trials, key=lambda r: r["steps_per_s"]),
+            "python_trials_steps_per_s": [r["steps_per_s"] for r in py_trials],
+        }
         if args.rust:
-            row["rust"] = rust_steps_per_s(args, n)
+            row["rust"] = max(rust_trials, key=lambda r: r["steps_per_s"])
+            row["rust_trials_steps_per_s"] = [r["steps_per_s"] for r in rust_trials]
             ratio = row["python"]["steps_per_s"] / row["rust"]["steps_per_s"]
             row["python_overhead"] = round(1.0 - ratio, 4)
         results.append({"envs": n, **row})
     print(json.dumps({
         "embodiment": args.embodiment, "debris": args.debris, "render": args.render,
-        "python": sys.version.split()[0], "cores": os.cpu_count(), "results": results,
+        "steps": args.steps, "repeat": args.repeat, "python_version": sys.version.split()[0],
+        "cores": os.cpu_count(), "load_avg_1min": round(os.getloadavg()[0], 2), "results": results,
     }))  # fmt: skip
 
 

@@ -7,7 +7,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 
 import virl
-from conftest import SMALL
+from conftest import SMALL, rollout, same
 
 
 def test_make_vec_uses_the_native_vector_env() -> None:
@@ -73,3 +73,23 @@ def test_reset_seeds_each_env() -> None:
     a, _ = envs.reset(seed=[7, 8, 9])
     b, _ = envs.reset(seed=7)
     assert np.array_equal(a, b)
+
+
+def test_threads_step_concurrently_with_the_gil_released() -> None:
+    import threading
+
+    def make() -> gym.vector.VectorEnv:
+        return gym.make_vec("VIRL-SweepToGoal-3debris", num_envs=2, observation="both", frame_size=SMALL)
+
+    results: dict[int, list[object]] = {}
+
+    def run(seed: int) -> None:
+        results[seed] = rollout(make(), seed, 40)
+
+    threads = [threading.Thread(target=run, args=(s,)) for s in (1, 2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    for seed in (1, 2):
+        assert same(results[seed], rollout(make(), seed, 40))

@@ -63,6 +63,8 @@ def action_space(spec: EnvSpec) -> spaces.Box:
 
 def as_action_array(action: Any) -> np.ndarray:
     """Any real-valued array-like as a contiguous float32 array; shape is checked natively."""
+    if isinstance(action, np.ndarray) and action.dtype == np.float32 and action.flags.c_contiguous:
+        return action  # the hot path: nothing to convert
     try:
         arr = np.asarray(action)
     except (ValueError, TypeError) as e:

@@ -120,6 +120,9 @@ class SweepToGoalVecEnv(VectorEnv[ObsType, np.ndarray, np.ndarray], EzPickle):
         self.single_action_space = action_space(self.native_spec)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
+        # The "_key" masks of keys every env reports: shared, so read-only.
+        self._every_env = np.ones(num_envs, dtype=bool)
+        self._every_env.flags.writeable = False
 
     @property
     def max_episode_steps(self) -> int:
@@ -136,7 +139,7 @@ class SweepToGoalVecEnv(VectorEnv[ObsType, np.ndarray, np.ndarray], EzPickle):
     def _boxes(self, info: dict[str, Any]) -> dict[str, Any]:
         if self.with_boxes:
             info["object_boxes"] = tuple(self.native.object_boxes())
-            info["_object_boxes"] = np.ones(self.num_envs, dtype=bool)
+            info["_object_boxes"] = self._every_env
         return info
 
     def reset(
@@ -164,9 +167,9 @@ class SweepToGoalVecEnv(VectorEnv[ObsType, np.ndarray, np.ndarray], EzPickle):
         terminated = np.zeros(self.num_envs, dtype=bool)
         info: dict[str, Any] = {
             "eval_score": scores,
-            "_eval_score": np.ones(self.num_envs, dtype=bool),
+            "_eval_score": self._every_env,
             "is_success": success,
-            "_is_success": np.ones(self.num_envs, dtype=bool),
+            "_is_success": self._every_env,
         }
         if same_step and truncated.any():
             assert fin_s is not None
