@@ -93,3 +93,17 @@ def test_threads_step_concurrently_with_the_gil_released() -> None:
         t.join()
     for seed in (1, 2):
         assert same(results[seed], rollout(make(), seed, 40))
+
+
+def test_native_vector_env_matches_gymnasium_sync_vector_env() -> None:
+    kwargs = {"num_envs": 2, "observation": "both", "frame_size": SMALL}
+    sync = gym.make_vec("VIRL-SweepToGoal-3debris", vectorization_mode="sync", **kwargs)
+    native = gym.make_vec("VIRL-SweepToGoal-3debris", **kwargs)
+    a, _ = sync.reset(seed=5)
+    b, _ = native.reset(seed=5)
+    actions = np.random.default_rng(5).uniform(-1, 1, size=(20, 2, 3)).astype(np.float32)
+    for act in actions:
+        assert same([a], [b])
+        a, ra, *_ = sync.step(act)
+        b, rb, *_ = native.step(act)
+        assert np.array_equal(ra, rb)
