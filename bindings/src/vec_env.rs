@@ -54,7 +54,7 @@ impl PyVecEnv {
 #[pymethods]
 impl PyVecEnv {
     #[new]
-    #[pyo3(signature = (config, num_envs, seed=0, frame_size=112, pixels=true))]
+    #[pyo3(signature = (config, num_envs, seed, frame_size, pixels))]
     fn new(
         config: PyRef<'_, PyEnvConfig>,
         num_envs: usize,
@@ -129,11 +129,6 @@ impl PyVecEnv {
     fn object_boxes<'py>(&self, py: Python<'py>) -> VirlResult<Bound<'py, PyList>> {
         let dicts = self.vec.envs().iter().map(|e| boxes_dict(py, &e.object_boxes(self.frame_size)));
         Ok(PyList::new(py, dicts.collect::<VirlResult<Vec<_>>>()?)?)
-    }
-
-    /// Every env's current score.
-    fn eval_scores<'py>(&self, py: Python<'py>) -> Floats<'py> {
-        PyArray1::from_vec(py, self.vec.envs().iter().map(|e| e.eval_score()).collect())
     }
 
     #[getter]

@@ -116,9 +116,9 @@ class VecEnv:
         cls,
         config: EnvConfig,
         num_envs: int,
-        seed: int = 0,
-        frame_size: int = 112,
-        pixels: bool = True,
+        seed: int,
+        frame_size: int,
+        pixels: bool,
     ) -> VecEnv: ...
     def reset(
         self,
@@ -139,7 +139,6 @@ class VecEnv:
     ]: ...
     def render(self) -> NDArray[np.uint8]: ...
     def object_boxes(self) -> list[dict[str, Any]]: ...
-    def eval_scores(self) -> NDArray[np.float32]: ...
     @property
     def num_envs(self) -> int: ...
     @property
