@@ -31,6 +31,8 @@ REWARDS: list[str]
 
 @final
 class EnvSpec:
+    """Shapes, bounds and episode length derived from an ``EnvConfig`` (Rust ``EnvSpec``)."""
+
     @property
     def action_dim(self) -> int: ...
     @property
@@ -56,6 +58,9 @@ class EnvSpec:
 
 @final
 class EnvConfig:
+    """Everything that defines an environment; ``None`` takes the Rust default. Names are the
+    lowercase Rust enum names; a bad name or range raises ``virl.ConfigError``."""
+
     def __new__(
         cls,
         *,
@@ -89,6 +94,9 @@ class EnvConfig:
 
 @final
 class Env:
+    """One environment rendering ``frame_size`` px frames. ``step`` takes float32 ``(action_dim,)``
+    and returns ``(reward, eval_score, truncated)``; arrays returned are fresh."""
+
     def __new__(cls, config: EnvConfig, frame_size: int) -> Env: ...
     def reset(self, seed: int | None = None) -> None: ...
     def step(self, action: NDArray[np.float32]) -> tuple[float, float, bool]: ...
@@ -112,6 +120,10 @@ class Env:
 
 @final
 class VecEnv:
+    """``num_envs`` environments (env ``i`` seeded ``seed + i``) stepped in parallel with the GIL
+    released. ``step`` returns ``(states, frames, rewards, scores, success, truncated,
+    final_states, final_frames)``: frames only with ``pixels``, finals only with ``same_step``."""
+
     def __new__(
         cls,
         config: EnvConfig,
