@@ -49,6 +49,27 @@ impl PyVecEnv {
         let s = self.frame_size as usize;
         zeros(py, [self.n(), s, s, 3])
     }
+
+    /// Same-step autoreset after a step in which some env ended: copies the observation out as
+    /// the final one, then resets the ended envs and writes the new observation in place.
+    fn restart_ended<'py>(
+        &mut self,
+        py: Python<'py>,
+        states: &States<'py>,
+        frames: &Option<Frames<'py>>,
+    ) -> VirlResult<(Option<States<'py>>, Option<Frames<'py>>)> {
+        let fin_s = states.call_method0("copy")?.cast_into::<PyArray2<f32>>().map_err(PyErr::from)?;
+        let fin_f = match frames {
+            Some(f) => Some(f.call_method0("copy")?.cast_into::<PyArray4<u8>>().map_err(PyErr::from)?),
+            None => None,
+        };
+        let mask: Vec<bool> = self.vec.envs().iter().map(|e| e.is_over()).collect();
+        let (mut s_rw, mut f_rw) = (writable(states)?, frames.as_ref().map(writable).transpose()?);
+        let (s, f) = (slice(&mut s_rw)?, f_rw.as_mut().map(slice).transpose()?);
+        let size = self.frame_size;
+        py.detach(|| self.vec.reset(Some(&mask), None, s, f.map(|f| (f, size))))?;
+        Ok((Some(fin_s), fin_f))
+    }
 }
 
 #[pymethods]
@@ -87,8 +108,8 @@ impl PyVecEnv {
     }
 
     /// Steps every env with its row of `actions` (float32, `(n, action_dim)`). With `same_step`,
-    /// envs whose episode ended are reset in the same call and `final_*` hold their last
-    /// observation (rows of other envs are copies of the returned observation).
+    /// envs whose episode ended are reset in the same call and `final_*` (allocated only when
+    /// some env ended) hold the last observation of every env.
     #[pyo3(signature = (actions, same_step=false))]
     fn step<'py>(
         &mut self,
@@ -101,16 +122,13 @@ impl PyVecEnv {
         let (states, frames) = (self.new_states(py), self.pixels.then(|| self.new_frames(py)));
         let (rewards, scores) = (zeros::<f32, _, _>(py, n), zeros::<f32, _, _>(py, n));
         let (success, truncated) = (zeros::<bool, _, _>(py, n), zeros::<bool, _, _>(py, n));
-        let final_states = same_step.then(|| self.new_states(py));
-        let final_frames = (same_step && self.pixels).then(|| self.new_frames(py));
         let mut rw = StepViews::new(&states, &frames, &rewards, &scores, &success, &truncated)?;
-        let mut fin_s = final_states.as_ref().map(writable).transpose()?;
-        let mut fin_f = final_frames.as_ref().map(writable).transpose()?;
-        let finals = (fin_s.as_mut().map(slice).transpose()?, fin_f.as_mut().map(slice).transpose()?);
         let (vec, size) = (&mut self.vec, self.frame_size);
-        let bufs = rw.buffers(size)?;
-        py.detach(|| step_batch(vec, &a, size, same_step, bufs, finals))?;
-        Ok((states, frames, rewards, scores, success, truncated, final_states, final_frames))
+        let (bufs, ok) = rw.buffers(size)?;
+        let ended = py.detach(|| step_batch(vec, &a, bufs, ok))?;
+        drop(rw);
+        let (fin_s, fin_f) = if same_step && ended { self.restart_ended(py, &states, &frames)? } else { (None, None) };
+        Ok((states, frames, rewards, scores, success, truncated, fin_s, fin_f))
     }
 
     /// Every env's current frame, without stepping: uint8 `(n, frame_size, frame_size, 3)`.
@@ -198,37 +216,13 @@ impl<'py> StepViews<'py> {
     }
 }
 
-/// One batched step; with `same_step`, ended envs are reset after their final observation is
-/// copied out, so the final frame is kept too (Rust's `AutoReset::SameStep` keeps states only).
-fn step_batch(
-    vec: &mut VecEnv,
-    actions: &[f32],
-    size: u32,
-    same_step: bool,
-    (out, success): (VecStepBuffers<'_>, &mut [bool]),
-    (final_states, final_frames): (Option<&mut [f32]>, Option<&mut [u8]>),
-) -> VirlResult<()> {
-    let VecStepBuffers { states, mut frames, rewards, scores, truncated, .. } = out;
-    let bufs = VecStepBuffers {
-        states: &mut *states,
-        frames: frames.as_mut().map(|(f, s)| (&mut **f, *s)),
-        rewards: &mut *rewards,
-        scores: &mut *scores,
-        truncated: &mut *truncated,
-        final_states: None,
-    };
-    vec.step(actions, AutoReset::Disabled, bufs)?;
+/// One batched step without autoreset, plus every env's success flag; returns whether any
+/// env's episode ended. (Rust's `AutoReset::SameStep` keeps final states but not final frames,
+/// so same-step autoreset is done by [`PyVecEnv::restart_ended`].)
+fn step_batch(vec: &mut VecEnv, actions: &[f32], out: VecStepBuffers<'_>, success: &mut [bool]) -> VirlResult<bool> {
+    vec.step(actions, AutoReset::Disabled, out)?;
     for (ok, env) in success.iter_mut().zip(vec.envs()) {
         *ok = env.is_success();
     }
-    if same_step && truncated.iter().any(|&t| t) {
-        if let Some(fs) = final_states {
-            fs.copy_from_slice(states);
-        }
-        if let (Some(ff), Some((f, _))) = (final_frames, frames.as_ref()) {
-            ff.copy_from_slice(f);
-        }
-        vec.reset(Some(truncated), None, states, frames.map(|(f, _)| (f, size)))?;
-    }
-    Ok(())
+    Ok(vec.envs().iter().any(|e| e.is_over()))
 }
