@@ -1,0 +1,163 @@
+"""Type stubs of the native extension ``virl._native`` (checked by ``mypy.stubtest``)."""
+
+from typing import Any, final
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = [
+    "COLOURS",
+    "DEBRIS_SHAPES",
+    "EMBODIMENTS",
+    "LAYOUTS",
+    "MAX_DEBRIS",
+    "REWARDS",
+    "VARIANTS",
+    "Env",
+    "EnvConfig",
+    "EnvSpec",
+    "VecEnv",
+    "__version__",
+]
+
+__version__: str
+MAX_DEBRIS: int
+EMBODIMENTS: list[str]
+VARIANTS: list[str]
+LAYOUTS: list[str]
+DEBRIS_SHAPES: list[str]
+COLOURS: list[str]
+REWARDS: list[str]
+
+@final
+class EnvSpec:
+    """Shapes, bounds and episode length derived from an ``EnvConfig`` (Rust ``EnvSpec``)."""
+
+    @property
+    def action_dim(self) -> int: ...
+    @property
+    def action_low(self) -> list[float]: ...
+    @property
+    def action_high(self) -> list[float]: ...
+    @property
+    def state_dim(self) -> int: ...
+    @property
+    def state_low(self) -> list[float]: ...
+    @property
+    def state_high(self) -> list[float]: ...
+    @property
+    def max_episode_steps(self) -> int: ...
+    @property
+    def steps_per_second(self) -> int: ...
+    @property
+    def substeps(self) -> int: ...
+    @property
+    def num_debris(self) -> int: ...
+    @property
+    def num_objects(self) -> int: ...
+
+@final
+class EnvConfig:
+    """Everything that defines an environment; ``None`` takes the Rust default. Names are the
+    lowercase Rust enum names; a bad name or range raises ``virl.ConfigError``."""
+
+    def __new__(
+        cls,
+        *,
+        embodiment: str | None = None,
+        num_debris: int | None = None,
+        layout: str | None = None,
+        variant: str | None = None,
+        debris_shape: str | None = None,
+        debris_colour: str | None = None,
+        goal_colour: str | None = None,
+        target_shape: str | None = None,
+        same_shape_k: int | None = None,
+        reward: str | None = None,
+        max_episode_steps: int | None = None,
+    ) -> EnvConfig: ...
+    def spec(self) -> EnvSpec: ...
+    def to_dict(self) -> dict[str, Any]: ...
+    def __getnewargs_ex__(self) -> tuple[tuple[()], dict[str, Any]]: ...
+    @property
+    def embodiment(self) -> str: ...
+    @property
+    def num_debris(self) -> int: ...
+    @property
+    def layout(self) -> str: ...
+    @property
+    def variant(self) -> str: ...
+    @property
+    def reward(self) -> str: ...
+    @property
+    def max_episode_steps(self) -> int | None: ...
+
+@final
+class Env:
+    """One environment rendering ``frame_size`` px frames. ``step`` takes float32 ``(action_dim,)``
+    and returns ``(reward, eval_score, truncated)``; arrays returned are fresh."""
+
+    def __new__(cls, config: EnvConfig, frame_size: int) -> Env: ...
+    def reset(self, seed: int | None = None) -> None: ...
+    def step(self, action: NDArray[np.float32]) -> tuple[float, float, bool]: ...
+    def state(self) -> NDArray[np.float32]: ...
+    def render(self) -> NDArray[np.uint8]: ...
+    def object_boxes(self) -> dict[str, Any]: ...
+    @property
+    def eval_score(self) -> float: ...
+    @property
+    def is_success(self) -> bool: ...
+    @property
+    def steps(self) -> int: ...
+    @property
+    def is_over(self) -> bool: ...
+    @property
+    def frame_size(self) -> int: ...
+    @property
+    def spec(self) -> EnvSpec: ...
+    @property
+    def config(self) -> EnvConfig: ...
+
+@final
+class VecEnv:
+    """``num_envs`` environments (env ``i`` seeded ``seed + i``) stepped in parallel with the GIL
+    released. ``step`` returns ``(states, frames, rewards, scores, success, truncated,
+    final_states, final_frames)``: frames only with ``pixels``, finals only with ``same_step``."""
+
+    def __new__(
+        cls,
+        config: EnvConfig,
+        num_envs: int,
+        seed: int,
+        frame_size: int,
+        pixels: bool,
+    ) -> VecEnv: ...
+    def reset(
+        self,
+        mask: NDArray[np.bool_] | None = None,
+        seeds: NDArray[np.uint64] | None = None,
+    ) -> tuple[NDArray[np.float32], NDArray[np.uint8] | None]: ...
+    def step(
+        self, actions: NDArray[np.float32], same_step: bool = False
+    ) -> tuple[
+        NDArray[np.float32],
+        NDArray[np.uint8] | None,
+        NDArray[np.float32],
+        NDArray[np.float32],
+        NDArray[np.bool_],
+        NDArray[np.bool_],
+        NDArray[np.float32] | None,
+        NDArray[np.uint8] | None,
+    ]: ...
+    def render(self) -> NDArray[np.uint8]: ...
+    def object_boxes(self) -> list[dict[str, Any]]: ...
+    @property
+    def num_envs(self) -> int: ...
+    @property
+    def frame_size(self) -> int: ...
+    @property
+    def pixels(self) -> bool: ...
+    @property
+    def spec(self) -> EnvSpec: ...
+    @property
+    def config(self) -> EnvConfig: ...
