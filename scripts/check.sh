@@ -58,3 +58,9 @@ if [ "$rc" -eq 5 ]; then
     exit 1
 fi
 [ "$rc" -eq 0 ] || exit "$rc"
+
+echo "== virl: full ResNet-18 against torchvision (fixture generated here, not committed)"
+FIXTURE="$(mktemp -d)/resnet18.safetensors"
+"$VENV/bin/python" virl/tests/fixtures/gen_resnet.py --full "$FIXTURE"
+VIRL_RESNET18_FIXTURE="$FIXTURE" cargo test --locked -p virl --test resnet_parity -- --ignored
+rm -f "$FIXTURE"
