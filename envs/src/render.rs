@@ -3,7 +3,8 @@
 //! The camera shows `[-VIEW_HALF, VIEW_HALF]^2` (the arena zoomed out by 1.02), y up. Draw order:
 //! background, floor, goal, debris, fingers, robot body, eyes. No anti-aliasing, as in the
 //! original; every outlined shape is drawn as its outline colour and then its fill colour inset by
-//! the outline width (`max(1, round(size / 192))` px, 2 px at 384). Circles are regular polygons
+//! the outline width (`max(1, round(size / 192))` px, 2 px at 384). Floor and goal are drawn once
+//! per goal colour; each frame restores and converts only the rectangles the moving objects cover. Circles are regular polygons
 //! with one vertex per 4 px of frame size (16 to 100; X-MAGICAL always uses 100). Eyes look along the heading;
 //! X-MAGICAL's pupils also lag the body's rotation, which is not reproduced.
 
@@ -52,8 +53,19 @@ pub struct Renderer {
     /// Unit circle for the robot disc and circle debris, and a coarser one for eyes.
     unit_circle: Vec<[f32; 2]>,
     unit_eye: Vec<[f32; 2]>,
-    /// The static layer (background, floor, goal) for one goal colour, as RGBA.
-    background: Option<(Colour, Vec<u8>)>,
+    /// The static layer (background, floor, goal) for one goal colour, as RGBA and as RGB.
+    background: Option<StaticLayer>,
+    /// Pixel rectangles `[x0, y0, x1, y1)` drawn over the static layer in the current frame.
+    dirty: Vec<[usize; 4]>,
+    /// Whether fills are recorded in `dirty` (off while drawing the static layer).
+    track_dirty: bool,
+}
+
+/// Floor and goal for one goal colour.
+struct StaticLayer {
+    goal_colour: Colour,
+    rgba: Vec<u8>,
+    rgb: Vec<u8>,
 }
 
 fn unit_polygon(segments: usize) -> Vec<[f32; 2]> {
@@ -102,6 +114,8 @@ impl Renderer {
             unit_circle,
             unit_eye,
             background: None,
+            dirty: Vec::new(),
+            track_dirty: false,
         })
     }
 
@@ -113,8 +127,10 @@ impl Renderer {
     fn fill(&mut self, colour: Rgb, pts: &mut dyn Iterator<Item = [f32; 2]>) {
         let mut pb = self.builder.take().unwrap_or_default();
         let mut first = true;
+        let mut bb = [f32::INFINITY, f32::INFINITY, f32::NEG_INFINITY, f32::NEG_INFINITY];
         for [x, y] in pts {
             let (px, py) = world_to_px(x, y, self.size);
+            bb = [bb[0].min(px), bb[1].min(py), bb[2].max(px), bb[3].max(py)];
             if first {
                 pb.move_to(px, py);
                 first = false;
@@ -123,6 +139,12 @@ impl Renderer {
             }
         }
         pb.close();
+        if self.track_dirty && bb[0] <= bb[2] {
+            // One pixel of slack around the rasterised area.
+            let s = self.size as f32;
+            let clamp = |v: f32| v.clamp(0.0, s) as usize;
+            self.dirty.push([clamp(bb[0] - 1.0), clamp(bb[1] - 1.0), clamp(bb[2] + 2.0), clamp(bb[3] + 2.0)]);
+        }
         let mut paint = Paint { anti_alias: false, ..Paint::default() };
         paint.set_color_rgba8(colour[0], colour[1], colour[2], 255);
         match pb.finish() {
@@ -194,13 +216,30 @@ impl Renderer {
         }
         let w_px = ((self.size as f32 / 192.0).round()).max(1.0);
         let w = w_px * 2.0 * VIEW_HALF / self.size as f32;
-        // Floor and goal do not move within an episode: draw them once per goal colour and copy.
-        if self.background.as_ref().map(|b| b.0) != Some(init.goal_colour) {
-            self.draw_static(init.goal_colour, w);
-            self.background = Some((init.goal_colour, self.pixmap.data().to_vec()));
-        } else if let Some((_, bg)) = &self.background {
-            self.pixmap.data_mut().copy_from_slice(bg);
+        // Floor and goal do not move within an episode: they are drawn once per goal colour, and
+        // each frame only the rectangles the last frame drew over are restored (and converted).
+        let size = self.size as usize;
+        match &self.background {
+            Some(bg) if bg.goal_colour == init.goal_colour => {
+                let data = self.pixmap.data_mut();
+                for r in &self.dirty {
+                    for y in r[1]..r[3] {
+                        let row = (y * size + r[0]) * 4..(y * size + r[2]) * 4;
+                        data[row.clone()].copy_from_slice(&bg.rgba[row]);
+                    }
+                }
+            }
+            _ => {
+                self.track_dirty = false;
+                self.draw_static(init.goal_colour, w);
+                let rgba = self.pixmap.data().to_vec();
+                let mut rgb = vec![0u8; n];
+                rgba_to_rgb(&rgba, &mut rgb);
+                self.background = Some(StaticLayer { goal_colour: init.goal_colour, rgba, rgb });
+            }
         }
+        self.dirty.clear();
+        self.track_dirty = true;
 
         for (i, d) in init.debris.iter().enumerate() {
             let pose = world.debris_pose(i);
@@ -239,7 +278,17 @@ impl Renderer {
             self.disc(pupil, embodiment::PUPIL_RADIUS, true, colour::PUPIL);
         }
 
-        rgba_to_rgb(self.pixmap.data(), out_rgb);
+        match &self.background {
+            Some(bg) => out_rgb.copy_from_slice(&bg.rgb),
+            None => rgba_to_rgb(self.pixmap.data(), out_rgb),
+        }
+        let data = self.pixmap.data();
+        for r in &self.dirty {
+            for y in r[1]..r[3] {
+                let (a, b) = (y * size + r[0], y * size + r[2]);
+                rgba_to_rgb(&data[a * 4..b * 4], &mut out_rgb[a * 3..b * 3]);
+            }
+        }
         Ok(())
     }
 }

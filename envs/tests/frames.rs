@@ -114,3 +114,30 @@ fn boxes_scale_with_the_frame_size() {
         }
     }
 }
+
+#[test]
+fn incremental_rendering_equals_rendering_from_scratch() {
+    // The renderer restores only what the previous frame drew over; an env that renders every
+    // step must produce the same pixels as one that renders rarely, across resets that change the
+    // goal colour (domain shift) and with every embodiment.
+    for e in ALL {
+        let cfg = EnvConfig { variant: Variant::DomainShift, max_episode_steps: Some(15), ..EnvConfig::new(e, 4) };
+        let (mut every, mut rare) =
+            (SweepToGoalEnv::new(cfg.clone()).expect("env"), SweepToGoalEnv::new(cfg).expect("env"));
+        every.reset(Some(3));
+        rare.reset(Some(3));
+        let mut rng = virl_envs::EnvRng::seed(8);
+        for k in 0..60 {
+            let a: Vec<f32> = (0..every.spec().action_dim).map(|_| rng.uniform(-1.0, 1.0)).collect();
+            for env in [&mut every, &mut rare] {
+                if env.step(&a).expect("step").truncated {
+                    env.reset(None);
+                }
+            }
+            let f = every.render(96).expect("render");
+            if k % 7 == 0 {
+                assert!(f == rare.render(96).expect("render"), "{e} step {k}: frames differ");
+            }
+        }
+    }
+}
