@@ -62,5 +62,6 @@ fi
 echo "== virl: full ResNet-18 against torchvision (fixture generated here, not committed)"
 FIXTURE="$(mktemp -d)/resnet18.safetensors"
 "$VENV/bin/python" virl/tests/fixtures/gen_resnet.py --full "$FIXTURE"
-VIRL_RESNET18_FIXTURE="$FIXTURE" cargo test --locked -p virl --test resnet_parity -- --ignored
+# --workspace keeps the feature set of the test step above, so nothing is rebuilt.
+VIRL_RESNET18_FIXTURE="$FIXTURE" cargo test --workspace --locked --test resnet_parity -- --ignored
 rm -f "$FIXTURE"
