@@ -124,8 +124,8 @@ impl Renderer {
         self.size
     }
 
-    fn fill(&mut self, colour: Rgb, pts: &mut dyn Iterator<Item = [f32; 2]>) {
-        let mut pb = self.builder.take().unwrap_or_default();
+    /// Adds a closed polygon (world coordinates) to `pb`, recording its pixel box as drawn over.
+    fn add_poly(&mut self, pb: &mut PathBuilder, pts: &mut dyn Iterator<Item = [f32; 2]>) {
         let mut first = true;
         let mut bb = [f32::INFINITY, f32::INFINITY, f32::NEG_INFINITY, f32::NEG_INFINITY];
         for [x, y] in pts {
@@ -140,11 +140,13 @@ impl Renderer {
         }
         pb.close();
         if self.track_dirty && bb[0] <= bb[2] {
-            // One pixel of slack around the rasterised area.
-            let s = self.size as f32;
-            let clamp = |v: f32| v.clamp(0.0, s) as usize;
-            self.dirty.push([clamp(bb[0] - 1.0), clamp(bb[1] - 1.0), clamp(bb[2] + 2.0), clamp(bb[3] + 2.0)]);
+            self.mark_dirty(bb);
         }
+    }
+
+    /// Fills every polygon in `pb` with one colour (one tiny-skia call: its fixed cost per fill is
+    /// most of a small frame's rendering time), and keeps the builder's storage.
+    fn paint(&mut self, colour: Rgb, pb: PathBuilder) {
         let mut paint = Paint { anti_alias: false, ..Paint::default() };
         paint.set_color_rgba8(colour[0], colour[1], colour[2], 255);
         match pb.finish() {
@@ -156,14 +158,52 @@ impl Renderer {
         }
     }
 
+    fn fill(&mut self, colour: Rgb, pts: &mut dyn Iterator<Item = [f32; 2]>) {
+        let mut pb = self.builder.take().unwrap_or_default();
+        self.add_poly(&mut pb, pts);
+        self.paint(colour, pb);
+    }
+
+    /// Records a pixel box `[x0, y0, x1, y1]` (with one pixel of slack) as drawn over.
+    fn mark_dirty(&mut self, bb: [f32; 4]) {
+        let s = self.size as f32;
+        let clamp = |v: f32| v.clamp(0.0, s) as usize;
+        self.dirty.push([clamp(bb[0] - 1.0), clamp(bb[1] - 1.0), clamp(bb[2] + 2.0), clamp(bb[3] + 2.0)]);
+    }
+
     /// A rectangle with half extents `half` at `pose`, outlined.
     fn rect(&mut self, pose: Pose2, half: [f32; 2], fill: Rgb, outline: Rgb, w: f32) {
+        // A long, thin, rotated rectangle (the sticks) has a bounding box far larger than itself:
+        // record it as the boxes of a few pieces along its length instead.
+        let (long, short) = (half[0].max(half[1]), half[0].min(half[1]).max(1e-6));
+        let pieces = ((long / short) / 2.0).floor() as usize;
+        let tracked = self.track_dirty;
+        if tracked && pieces >= 2 {
+            let at = Placer::new(pose);
+            let along_x = half[0] >= half[1];
+            for k in 0..pieces {
+                let (t0, t1) = (
+                    -long + 2.0 * long * k as f32 / pieces as f32,
+                    -long + 2.0 * long * (k + 1) as f32 / pieces as f32,
+                );
+                let mut bb = [f32::INFINITY, f32::INFINITY, f32::NEG_INFINITY, f32::NEG_INFINITY];
+                for (t, u) in [(t0, -short), (t1, -short), (t1, short), (t0, short)] {
+                    let p = if along_x { [t, u] } else { [u, t] };
+                    let [x, y] = at.place(p, 1.0);
+                    let (px, py) = world_to_px(x, y, self.size);
+                    bb = [bb[0].min(px), bb[1].min(py), bb[2].max(px), bb[3].max(py)];
+                }
+                self.mark_dirty(bb);
+            }
+            self.track_dirty = false;
+        }
         for (c, inset) in [(outline, 0.0), (fill, w)] {
             let (hx, hy) = ((half[0] - inset).max(0.0), (half[1] - inset).max(0.0));
             let corners = [[-hx, -hy], [hx, -hy], [hx, hy], [-hx, hy]];
             let at = Placer::new(pose);
             self.fill(c, &mut corners.iter().map(|&p| at.place(p, 1.0)));
         }
+        self.track_dirty = tracked;
     }
 
     /// Background, floor and goal zone.
@@ -196,10 +236,11 @@ impl Renderer {
         }
     }
 
-    fn disc(&mut self, centre: [f32; 2], r: f32, eye: bool, colour: Rgb) {
-        let unit = std::mem::take(if eye { &mut self.unit_eye } else { &mut self.unit_circle });
+    /// The robot's disc.
+    fn disc(&mut self, centre: [f32; 2], r: f32, colour: Rgb) {
+        let unit = std::mem::take(&mut self.unit_circle);
         self.fill(colour, &mut unit.iter().map(|p| [centre[0] + r * p[0], centre[1] + r * p[1]]));
-        *(if eye { &mut self.unit_eye } else { &mut self.unit_circle }) = unit;
+        self.unit_circle = unit;
     }
 
     /// Renders the world into `out_rgb` (`size * size * 3` bytes, row-major, RGB).
@@ -241,17 +282,22 @@ impl Renderer {
         self.dirty.clear();
         self.track_dirty = true;
 
-        for (i, d) in init.debris.iter().enumerate() {
-            let pose = world.debris_pose(i);
-            let (fill, line) = colour::debris(d.colour);
-            let k = shape_index(d.shape);
-            let scale_in = ((self.inradii[k] - w) / self.inradii[k]).max(0.0);
-            let outline = std::mem::take(&mut self.outlines[k]);
-            for (c, s) in [(line, 1.0), (fill, scale_in)] {
-                let at = Placer::new(pose);
-                self.fill(c, &mut outline.iter().map(|&p| at.place(p, s)));
+        // Debris of one colour go in one fill for their outlines and one for their insides (they
+        // never overlap, so the order between them does not matter).
+        for c in Colour::ALL.iter().copied().filter(|&c| init.debris.iter().any(|d| d.colour == c)) {
+            let (fill, line) = colour::debris(c);
+            for (paint, outer) in [(line, true), (fill, false)] {
+                let mut pb = self.builder.take().unwrap_or_default();
+                for (i, d) in init.debris.iter().enumerate().filter(|(_, d)| d.colour == c) {
+                    let k = shape_index(d.shape);
+                    let s = if outer { 1.0 } else { ((self.inradii[k] - w) / self.inradii[k]).max(0.0) };
+                    let at = Placer::new(world.debris_pose(i));
+                    let outline = std::mem::take(&mut self.outlines[k]);
+                    self.add_poly(&mut pb, &mut outline.iter().map(|&p| at.place(p, s)));
+                    self.outlines[k] = outline;
+                }
+                self.paint(paint, pb);
             }
-            self.outlines[k] = outline;
         }
 
         let robot = world.robot_pose();
@@ -265,18 +311,25 @@ impl Renderer {
                 }
             }
             let r = embodiment::ROBOT_RADIUS;
-            self.disc(robot.xy, r, false, colour::ROBOT_OUTLINE);
-            self.disc(robot.xy, r - w, false, colour::ROBOT);
+            self.disc(robot.xy, r, colour::ROBOT_OUTLINE);
+            self.disc(robot.xy, r - w, colour::ROBOT);
         } else {
             self.rect(robot, emb.half_extents, colour::ROBOT, colour::ROBOT_OUTLINE, w);
         }
-        for side in [1.0f32, -1.0] {
-            let eye = at_robot.place([side * emb.eye_xy[0], emb.eye_xy[1]], 1.0);
-            self.disc(eye, embodiment::EYE_RADIUS, true, colour::EYE);
-            let look = embodiment::EYE_RADIUS - embodiment::PUPIL_RADIUS;
-            let pupil = at_robot.place([side * emb.eye_xy[0], emb.eye_xy[1] + 0.6 * look], 1.0);
-            self.disc(pupil, embodiment::PUPIL_RADIUS, true, colour::PUPIL);
+        // Both eye whites in one fill, then both pupils.
+        let unit = std::mem::take(&mut self.unit_eye);
+        let look = embodiment::EYE_RADIUS - embodiment::PUPIL_RADIUS;
+        for (paint, r, dy) in
+            [(colour::EYE, embodiment::EYE_RADIUS, 0.0), (colour::PUPIL, embodiment::PUPIL_RADIUS, 0.6 * look)]
+        {
+            let mut pb = self.builder.take().unwrap_or_default();
+            for side in [1.0f32, -1.0] {
+                let c = at_robot.place([side * emb.eye_xy[0], emb.eye_xy[1] + dy], 1.0);
+                self.add_poly(&mut pb, &mut unit.iter().map(|p| [c[0] + r * p[0], c[1] + r * p[1]]));
+            }
+            self.paint(paint, pb);
         }
+        self.unit_eye = unit;
 
         match &self.background {
             Some(bg) => out_rgb.copy_from_slice(&bg.rgb),

@@ -72,7 +72,8 @@ pub struct World {
     phys: PhysicsWorld,
     emb: EmbodimentSpec,
     robot: RigidBodyHandle,
-    /// Gripper: [right, left], each a compound of upper arm and forearm in the finger frame.
+    /// Gripper: [right, left], each the convex hull of its upper arm and forearm (which fills the
+    /// elbow's small inner corner) in the finger frame: cheaper contacts than a compound.
     finger_colliders: Vec<ColliderHandle>,
     finger_opening_rad: f32,
     /// The opening the finger colliders are currently placed at.
@@ -109,9 +110,14 @@ fn finger_pose(side: f32, opening_rad: f32) -> Pose {
 }
 
 fn finger_shape(side: f32) -> SharedShape {
-    let parts = embodiment::finger_local_boxes(side)
-        .map(|(c, half, a)| (Pose::new(Vector::new(c[0], c[1]), a), SharedShape::cuboid(half[0], half[1])));
-    SharedShape::compound(parts.to_vec())
+    let mut pts = Vec::with_capacity(8);
+    for (c, half, a) in embodiment::finger_local_boxes(side) {
+        let (s, co) = a.sin_cos();
+        for (x, y) in [(-half[0], -half[1]), (half[0], -half[1]), (half[0], half[1]), (-half[0], half[1])] {
+            pts.push(Vector::new(c[0] + co * x - s * y, c[1] + s * x + co * y));
+        }
+    }
+    SharedShape::convex_hull(&pts).unwrap_or_else(|| SharedShape::ball(0.05))
 }
 
 impl World {
