@@ -8,6 +8,10 @@ use std::path::PathBuf;
 /// caller (or the Python bindings) can tell a user mistake from an internal failure.
 #[derive(Debug, thiserror::Error)]
 pub enum VirlError {
+    /// A demonstration dataset could not be written or read (the message names the file).
+    #[error("dataset: {0}")]
+    Dataset(String),
+
     /// A tensor operation failed inside candle.
     #[error("tensor operation failed: {0}")]
     Candle(#[from] candle_core::Error),

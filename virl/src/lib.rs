@@ -51,6 +51,8 @@ mod checkpoint;
 mod config;
 mod conv2d;
 mod decoder;
+#[cfg(feature = "envs")]
+pub mod demo_dataset;
 mod encoder;
 mod error;
 mod frozen_batch_norm;

@@ -1,0 +1,106 @@
+//! `virl`: the command-line tool. `virl demos ...` writes a demonstration dataset; see `--help`.
+
+use clap::{Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use virl::demo_dataset::{generate, DemoSpec};
+use virl_envs::{Embodiment, Variant};
+
+#[derive(Parser)]
+#[command(name = "virl", version, about = "VIRL: learn dense rewards from unlabeled videos")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Write scripted-expert demonstration videos in XIRL's layout
+    /// ({split}/{embodiment}/{video_id}/{frame:06}.png + annotations.json, manifest.json).
+    /// Re-running with the same arguments resumes an interrupted run.
+    Demos {
+        /// Demonstrating embodiments, comma-separated.
+        #[arg(long, value_delimiter = ',', default_value = "gripper,shortstick,mediumstick,longstick")]
+        embodiment: Vec<String>,
+        /// Debris counts, comma-separated.
+        #[arg(long, value_delimiter = ',', default_value = "1,2,3")]
+        debris: Vec<usize>,
+        /// Environment variant ("demo" is the standard one).
+        #[arg(long, default_value = "demo")]
+        variant: String,
+        /// Videos per embodiment and debris count.
+        #[arg(long, default_value_t = 50)]
+        episodes: usize,
+        /// Fraction of each group written to the valid split.
+        #[arg(long, default_value_t = 0.1)]
+        valid_fraction: f64,
+        /// Frame side in pixels.
+        #[arg(long, default_value_t = 112)]
+        size: u32,
+        /// Seed of the whole dataset.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Episode limit for demonstrations (default: the environment's, 150 for 3+ debris with
+        /// the one-at-a-time pushers).
+        #[arg(long)]
+        max_steps: Option<u32>,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+fn run(cli: Cli) -> Result<String, String> {
+    match cli.command {
+        Command::Demos { embodiment, debris, variant, episodes, valid_fraction, size, seed, max_steps, out } => {
+            let embodiments = embodiment
+                .iter()
+                .map(|e| e.parse::<Embodiment>())
+                .collect::<Result<Vec<_>, _>>()
+                .map_err(|e| e.to_string())?;
+            let variant = if variant == "demo" {
+                Variant::Standard
+            } else {
+                variant.parse().map_err(|e: virl_envs::EnvError| e.to_string())?
+            };
+            let spec = DemoSpec { embodiments, debris, variant, episodes, valid_fraction, size, seed, max_steps };
+            let bar = ProgressBar::new(0);
+            bar.set_style(
+                ProgressStyle::with_template(
+                    "{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} videos ({per_sec}, eta {eta})",
+                )
+                .map_err(|e| e.to_string())?,
+            );
+            let start = std::time::Instant::now();
+            let manifest = generate(&out, &spec, &|done, total| {
+                bar.set_length(total as u64);
+                bar.set_position(done as u64);
+            })
+            .map_err(|e| e.to_string())?;
+            bar.finish_and_clear();
+            let secs = start.elapsed().as_secs_f64();
+            let n = manifest.videos.len();
+            let ok = manifest.videos.iter().filter(|v| v.final_eval_score >= 1.0).count();
+            let frames: usize = manifest.videos.iter().map(|v| v.frames).sum();
+            Ok(format!(
+                "{{\"out\":\"{}\",\"videos\":{n},\"successful\":{ok},\"frames\":{frames},\"seconds\":{secs:.2},\"videos_per_s\":{:.2}}}",
+                out.display(),
+                n as f64 / secs
+            ))
+        }
+    }
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(line) => {
+            println!("{line}");
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
