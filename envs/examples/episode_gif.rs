@@ -11,10 +11,8 @@ use image::{Delay, Frame, Rgba, RgbaImage};
 use std::path::PathBuf;
 use virl_envs::{Embodiment, EnvConfig, EnvRng, Expert, ExpertConfig, SweepToGoalEnv, Variant};
 
-fn arg(name: &str, default: &str) -> String {
-    let args: Vec<String> = std::env::args().collect();
-    args.iter().position(|a| a == name).and_then(|i| args.get(i + 1).cloned()).unwrap_or_else(|| default.to_string())
-}
+mod common;
+use common::arg;
 
 fn to_rgba(rgb: &[u8], size: u32) -> RgbaImage {
     RgbaImage::from_fn(size, size, |x, y| {

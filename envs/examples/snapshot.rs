@@ -5,10 +5,8 @@
 use std::io::BufWriter;
 use virl_envs::{EnvConfig, Layout, SweepToGoalEnv, Variant};
 
-fn arg(name: &str, default: &str) -> String {
-    let args: Vec<String> = std::env::args().collect();
-    args.iter().position(|a| a == name).and_then(|i| args.get(i + 1).cloned()).unwrap_or_else(|| default.to_string())
-}
+mod common;
+use common::arg;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let cfg = EnvConfig {
