@@ -25,6 +25,27 @@ from virl.spaces import (
 
 __all__ = ["SweepToGoalEnv"]
 
+#: The constructor keywords that are fields of the native ``EnvConfig`` (the rest configure the
+#: gymnasium wrapper: observation, frame size, render mode, boxes, autoreset).
+CONFIG_FIELDS = (
+    "embodiment",
+    "num_debris",
+    "layout",
+    "variant",
+    "debris_shape",
+    "debris_colour",
+    "goal_colour",
+    "target_shape",
+    "same_shape_k",
+    "reward",
+    "max_episode_steps",
+)
+
+
+def native_config(kwargs: dict[str, Any]) -> _native.EnvConfig:
+    """The native config from a constructor's keywords (``None`` takes the Rust default)."""
+    return _native.EnvConfig(**{k: kwargs[k] for k in CONFIG_FIELDS})
+
 
 class SweepToGoalEnv(gym.Env[ObsType, np.ndarray], EzPickle):
     """Sweep the debris into the goal zone at the top of the arena.
@@ -72,19 +93,7 @@ class SweepToGoalEnv(gym.Env[ObsType, np.ndarray], EzPickle):
         EzPickle.__init__(self, **kwargs)
         self.observation = check_observation(observation)
         check_render_mode(render_mode)
-        self.config = _native.EnvConfig(
-            embodiment=embodiment,
-            num_debris=num_debris,
-            layout=layout,
-            variant=variant,
-            debris_shape=debris_shape,
-            debris_colour=debris_colour,
-            goal_colour=goal_colour,
-            target_shape=target_shape,
-            same_shape_k=same_shape_k,
-            reward=reward,
-            max_episode_steps=max_episode_steps,
-        )
+        self.config = native_config(kwargs)
         self.native = _native.Env(self.config, frame_size)
         self.native_spec = self.native.spec
         self.render_mode = render_mode

@@ -15,6 +15,7 @@ from gymnasium.vector.utils import batch_space
 
 from virl import _native
 from virl.errors import ConfigError
+from virl.sweep_to_goal_env import native_config
 from virl.spaces import (
     ObsType,
     action_space,
@@ -93,19 +94,7 @@ class SweepToGoalVecEnv(VectorEnv[ObsType, np.ndarray, np.ndarray], EzPickle):
         self.observation = check_observation(observation)
         check_render_mode(render_mode)
         self.autoreset_mode = _autoreset_mode(autoreset_mode)
-        self.config = _native.EnvConfig(
-            embodiment=embodiment,
-            num_debris=num_debris,
-            layout=layout,
-            variant=variant,
-            debris_shape=debris_shape,
-            debris_colour=debris_colour,
-            goal_colour=goal_colour,
-            target_shape=target_shape,
-            same_shape_k=same_shape_k,
-            reward=reward,
-            max_episode_steps=max_episode_steps,
-        )
+        self.config = native_config(kwargs)
         self.native = _native.VecEnv(self.config, num_envs, 0, frame_size, self.observation != "state")
         self.native_spec = self.native.spec
         self.num_envs = num_envs
