@@ -15,7 +15,6 @@ from gymnasium.vector.utils import batch_space
 
 from virl import _native
 from virl.errors import ConfigError
-from virl.sweep_to_goal_env import native_config
 from virl.spaces import (
     ObsType,
     action_space,
@@ -25,6 +24,7 @@ from virl.spaces import (
     compose,
     observation_space,
 )
+from virl.sweep_to_goal_env import native_config
 
 __all__ = ["SweepToGoalVecEnv"]
 
