@@ -135,22 +135,7 @@ impl Checkpoint {
         let tensors = self.tensors()?;
         let bytes = safetensors::serialize(tensors.iter(), Some(metadata))
             .map_err(|e| VirlError::input(format!("cannot serialise parameters: {e}")))?;
-        let file_name =
-            path.file_name().ok_or_else(|| VirlError::input(format!("{} is not a file path", path.display())))?;
-        let mut tmp_name = std::ffi::OsString::from(".");
-        tmp_name.push(file_name);
-        tmp_name.push(format!(".tmp{}", std::process::id()));
-        let tmp: PathBuf = path.with_file_name(tmp_name);
-        let write = || -> std::io::Result<()> {
-            let mut f = std::fs::File::create(&tmp)?;
-            f.write_all(&bytes)?;
-            f.sync_all()?;
-            std::fs::rename(&tmp, path)
-        };
-        write().map_err(|e| {
-            let _ = std::fs::remove_file(&tmp);
-            io_err(path)(e)
-        })
+        write_atomic(path, &bytes)
     }
 
     /// Reads only the config of a checkpoint file.
@@ -195,6 +180,26 @@ impl Checkpoint {
         let st = SafeTensors::deserialize(&bytes).map_err(|e| corrupt(path, e))?;
         copy_checked(&st, &self.varmap, "encoder.resnet.", path, false)
     }
+}
+
+/// Writes `bytes` to `path` atomically: a temporary file in the same folder, fsync, rename.
+pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let file_name =
+        path.file_name().ok_or_else(|| VirlError::input(format!("{} is not a file path", path.display())))?;
+    let mut tmp_name = std::ffi::OsString::from(".");
+    tmp_name.push(file_name);
+    tmp_name.push(format!(".tmp{}", std::process::id()));
+    let tmp: PathBuf = path.with_file_name(tmp_name);
+    let write = || -> std::io::Result<()> {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    };
+    write().map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        io_err(path)(e)
+    })
 }
 
 /// Sets every variable of `varmap` under `prefix` from `st` (names without the prefix).

@@ -75,12 +75,19 @@ struct Im2ColGeom {
 }
 
 impl Im2ColGeom {
-    /// Calls `f(col_index, input_index)` for every column entry that reads a real pixel
-    /// (padding reads are zero and skipped). Columns are `(k*k*c, n*oh*ow)`, rows `(ky, kx, c)`.
-    fn for_each(&self, mut f: impl FnMut(usize, usize)) {
+    /// Calls `f(col_start, input_start, len)` for every run of column entries that read real
+    /// pixels (padding reads are zero and skipped): entries `col_start + i` read input
+    /// `input_start + i * s` for `i < len`. Columns are `(k*k*c, n*oh*ow)`, rows `(ky, kx, c)`.
+    fn for_each_run(&self, mut f: impl FnMut(usize, usize, usize)) {
         let Self { n, c, h, w, k, s, p, oh, ow } = *self;
         for ky in 0..k {
             for kx in 0..k {
+                // output columns x with 0 <= s*x + kx - p < w
+                let x_lo = (p.saturating_sub(kx)).div_ceil(s);
+                let x_hi = if w + p > kx { ((w + p - kx - 1) / s + 1).min(ow) } else { 0 };
+                if x_lo >= x_hi {
+                    continue;
+                }
                 for ci in 0..c {
                     let row = (ky * k + kx) * c + ci;
                     for ni in 0..n {
@@ -90,11 +97,7 @@ impl Im2ColGeom {
                             let Some(iy) = (s * y + ky).checked_sub(p).filter(|&v| v < h) else {
                                 continue;
                             };
-                            for x in 0..ow {
-                                if let Some(ix) = (s * x + kx).checked_sub(p).filter(|&v| v < w) {
-                                    f(col0 + y * ow + x, in0 + iy * w + ix);
-                                }
-                            }
+                            f(col0 + y * ow + x_lo, in0 + iy * w + s * x_lo + kx - p, x_hi - x_lo);
                         }
                     }
                 }
@@ -135,7 +138,17 @@ impl CustomOp1 for Im2Col {
             candle_core::bail!("im2col: input has {} values, expected {:?}", x.len(), g);
         }
         let mut cols = vec![0f32; g.cols_len()];
-        g.for_each(|ci, xi| cols[ci] = x[xi]);
+        let s = g.s;
+        g.for_each_run(|c0, x0, len| {
+            let dst = &mut cols[c0..c0 + len];
+            if s == 1 {
+                dst.copy_from_slice(&x[x0..x0 + len]);
+            } else {
+                for (d, v) in dst.iter_mut().zip(x[x0..].iter().step_by(s)) {
+                    *d = *v;
+                }
+            }
+        });
         Ok((CpuStorage::F32(cols), Shape::from((g.k * g.k * g.c, g.n * g.oh * g.ow))))
     }
 
@@ -156,7 +169,19 @@ impl CustomOp1 for Col2Im {
             candle_core::bail!("col2im: {} columns values, expected {:?}", cols.len(), g);
         }
         let mut x = vec![0f32; g.n * g.c * g.h * g.w];
-        g.for_each(|ci, xi| x[xi] += cols[ci]);
+        let s = g.s;
+        g.for_each_run(|c0, x0, len| {
+            let src = &cols[c0..c0 + len];
+            if s == 1 {
+                for (d, v) in x[x0..x0 + len].iter_mut().zip(src) {
+                    *d += *v;
+                }
+            } else {
+                for (d, v) in x[x0..].iter_mut().step_by(s).zip(src) {
+                    *d += *v;
+                }
+            }
+        });
         Ok((CpuStorage::F32(x), Shape::from((g.n, g.c, g.h, g.w))))
     }
 }

@@ -47,6 +47,7 @@
 //!
 //! [candle]: https://crates.io/crates/candle-core
 #![warn(missing_docs)]
+mod adam;
 mod checkpoint;
 mod config;
 mod conv2d;
@@ -55,18 +56,24 @@ mod decoder;
 pub mod demo_dataset;
 mod encoder;
 mod error;
+pub mod frame_resize;
 mod frozen_batch_norm;
 mod graph_batch;
 mod graph_transformer;
 mod graphify;
 mod model;
 mod object_box;
+mod pretrain;
 mod pretrain_batch;
 mod resnet;
 mod reward;
+mod reward_model;
+pub mod stats;
 mod tcc;
 mod transformer_conv;
+mod video_set;
 
+pub use adam::{Adam, AdamParams};
 pub use checkpoint::Checkpoint;
 pub use config::{
     DecoderConfig, GraphTransformerConfig, PretrainConfig, ResNetConfig, TccConfig, TccVariant, VirlConfig,
@@ -82,8 +89,13 @@ pub use graph_transformer::GraphTransformer;
 pub use graphify::{FrameGraph, Graphify};
 pub use model::{PretrainLoss, VirlModel};
 pub use object_box::{ObjectBox, ObjectClass};
+pub use pretrain::{sample_frame_indices, PretrainOptions, Pretrainer, StepLog};
 pub use pretrain_batch::PretrainBatch;
 pub use resnet::ResNet;
 pub use reward::{GoalReward, RewardForm};
+pub use reward_model::RewardModel;
 pub use tcc::TccLoss;
 pub use transformer_conv::{TransformerConv, TransformerConvConfig};
+pub use video_set::TrainVideo;
+#[cfg(feature = "envs")]
+pub use video_set::{load_videos, VideoFilter};

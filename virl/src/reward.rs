@@ -104,6 +104,19 @@ impl GoalReward {
         Ok(Self { goal, scale, form })
     }
 
+    /// The reward of one embedding (its length must be the goal's).
+    pub fn reward_of(&self, emb: &[f32]) -> f32 {
+        let d2: f64 = emb
+            .iter()
+            .zip(&self.goal)
+            .map(|(x, g)| {
+                let d = f64::from(*x) - f64::from(*g);
+                d * d
+            })
+            .sum();
+        (-self.form.apply(d2) / self.scale) as f32
+    }
+
     /// Rewards of `(b, e)` embeddings, `(b,)`.
     pub fn rewards(&self, emb: &Tensor) -> Result<Vec<f32>> {
         Ok(sq_dists(emb, &self.goal)?.into_iter().map(|d2| (-self.form.apply(d2) / self.scale) as f32).collect())

@@ -1,4 +1,10 @@
-//! `virl`: the command-line tool. `virl demos ...` writes a demonstration dataset; see `--help`.
+//! `virl`: the command-line tool.
+//!
+//! - `virl demos ...` writes a demonstration dataset;
+//! - `virl pretrain ...` pretrains an encoder on one (resumable) and fits its reward;
+//! - `virl eval-reward ...` measures how well a learned reward follows task progress.
+//!
+//! See `virl <command> --help`.
 
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -6,6 +12,9 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use virl::demo_dataset::{generate, DemoSpec};
 use virl_envs::{Embodiment, Variant};
+
+mod eval_reward;
+mod pretrain;
 
 #[derive(Parser)]
 #[command(name = "virl", version, about = "VIRL: learn dense rewards from unlabeled videos")]
@@ -49,6 +58,12 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Pretrain a VIRL encoder (TCC + reconstruction) on demonstration videos and fit its reward.
+    /// Re-running with the same arguments resumes from OUT/train_state.safetensors.
+    Pretrain(pretrain::PretrainArgs),
+    /// Evaluate a learned reward on videos: alignment, reward against time, optional random
+    /// rollouts. Prints one JSON object.
+    EvalReward(eval_reward::EvalArgs),
 }
 
 fn run(cli: Cli) -> Result<String, String> {
@@ -89,6 +104,8 @@ fn run(cli: Cli) -> Result<String, String> {
                 n as f64 / secs
             ))
         }
+        Command::Pretrain(args) => pretrain::run(&args),
+        Command::EvalReward(args) => eval_reward::run(&args),
     }
 }
 

@@ -1,0 +1,204 @@
+//! [`Adam`]: `torch.optim.Adam` with its (coupled, L2) weight decay, and a state that can be
+//! saved and restored, so an interrupted pretraining resumes exactly.
+//!
+//! XIRL pretrains with `torch.optim.Adam(lr=1e-5, weight_decay=1e-4)`: the decay is added to the
+//! gradient (`g + wd * p`) before the moment estimates, unlike AdamW's decoupled decay (which is
+//! what `candle_nn::AdamW` implements). Per parameter, with `t` the step count from 1:
+//!
+//! ```text
+//! g = grad + wd * p;  m = b1 m + (1 - b1) g;  v = b2 v + (1 - b2) g^2
+//! p = p - lr * (m / (1 - b1^t)) / (sqrt(v / (1 - b2^t)) + eps)
+//! ```
+
+use std::collections::BTreeMap;
+
+use candle_core::backprop::GradStore;
+use candle_core::{Tensor, Var};
+use candle_nn::VarMap;
+
+use crate::error::{Result, VirlError};
+
+/// Adam's hyper-parameters (torch's defaults but for `lr` and `weight_decay`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AdamParams {
+    /// Learning rate.
+    pub lr: f64,
+    /// L2 weight decay added to the gradient.
+    pub weight_decay: f64,
+    /// First-moment decay (0.9).
+    pub beta1: f64,
+    /// Second-moment decay (0.999).
+    pub beta2: f64,
+    /// Denominator guard (1e-8).
+    pub eps: f64,
+}
+
+impl AdamParams {
+    /// torch's defaults with this learning rate and weight decay.
+    pub fn new(lr: f64, weight_decay: f64) -> Self {
+        Self { lr, weight_decay, beta1: 0.9, beta2: 0.999, eps: 1e-8 }
+    }
+}
+
+struct Slot {
+    name: String,
+    var: Var,
+    m: Tensor,
+    v: Tensor,
+}
+
+/// Adam over every variable of a [`VarMap`], in name order.
+pub struct Adam {
+    params: AdamParams,
+    slots: Vec<Slot>,
+    step: u64,
+}
+
+impl std::fmt::Debug for Adam {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Adam")
+            .field("params", &self.params)
+            .field("vars", &self.slots.len())
+            .field("step", &self.step)
+            .finish()
+    }
+}
+
+impl Adam {
+    /// An optimiser over all of `varmap`'s variables, with zero moments.
+    pub fn new(varmap: &VarMap, params: AdamParams) -> Result<Self> {
+        let data = varmap.data().lock().map_err(|_| VirlError::input("poisoned varmap"))?;
+        let mut names: Vec<&String> = data.keys().collect();
+        names.sort();
+        let slots = names
+            .into_iter()
+            .map(|name| {
+                let var = data[name].clone();
+                let zeros = var.as_tensor().zeros_like()?;
+                Ok(Slot { name: name.clone(), var, m: zeros.clone(), v: zeros })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Self { params, slots, step: 0 })
+    }
+
+    /// Steps taken so far.
+    pub fn steps(&self) -> u64 {
+        self.step
+    }
+
+    /// The hyper-parameters.
+    pub fn params(&self) -> AdamParams {
+        self.params
+    }
+
+    /// One update from `grads`; variables without a gradient are left alone (their moments too).
+    pub fn step(&mut self, grads: &GradStore) -> Result<()> {
+        self.step += 1;
+        let p = self.params;
+        let t = self.step as i32;
+        let (bc1, bc2) = (1.0 - p.beta1.powi(t), 1.0 - p.beta2.powi(t));
+        for slot in &mut self.slots {
+            let Some(grad) = grads.get(slot.var.as_tensor()) else {
+                continue;
+            };
+            let theta = slot.var.as_tensor();
+            let g = if p.weight_decay == 0.0 { grad.clone() } else { (grad + (theta * p.weight_decay)?)? };
+            slot.m = ((&slot.m * p.beta1)? + (&g * (1.0 - p.beta1))?)?;
+            slot.v = ((&slot.v * p.beta2)? + (g.sqr()? * (1.0 - p.beta2))?)?;
+            let denom = ((&slot.v / bc2)?.sqrt()? + p.eps)?;
+            let update = ((&slot.m / bc1)? / denom)?;
+            slot.var.set(&(theta - (update * p.lr)?)?)?;
+        }
+        Ok(())
+    }
+
+    /// The moments by name (`m.{param}`, `v.{param}`), for saving.
+    pub fn state_tensors(&self) -> BTreeMap<String, Tensor> {
+        let mut out = BTreeMap::new();
+        for s in &self.slots {
+            out.insert(format!("m.{}", s.name), s.m.clone());
+            out.insert(format!("v.{}", s.name), s.v.clone());
+        }
+        out
+    }
+
+    /// Restores moments and the step count saved by [`Adam::state_tensors`]; every moment must be
+    /// present with its parameter's shape.
+    pub fn load_state(&mut self, tensors: &BTreeMap<String, Tensor>, step: u64) -> Result<()> {
+        let mut restored = Vec::with_capacity(self.slots.len());
+        for s in &self.slots {
+            let get = |key: String| -> Result<Tensor> {
+                let t = tensors.get(&key).ok_or_else(|| VirlError::input(format!("optimizer state lacks {key:?}")))?;
+                if t.dims() != s.var.as_tensor().dims() {
+                    return Err(VirlError::input(format!(
+                        "optimizer state {key:?} has shape {:?}, the parameter has {:?}",
+                        t.dims(),
+                        s.var.as_tensor().dims()
+                    )));
+                }
+                Ok(t.to_device(s.var.as_tensor().device())?)
+            };
+            restored.push((get(format!("m.{}", s.name))?, get(format!("v.{}", s.name))?));
+        }
+        for (s, (m, v)) in self.slots.iter_mut().zip(restored) {
+            s.m = m;
+            s.v = v;
+        }
+        self.step = step;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{DType, Device};
+
+    #[test]
+    fn matches_torch_adam_by_hand() {
+        // One parameter p = [1, -2], loss = sum(p^2) -> grad 2p; lr 0.1, wd 0.5.
+        // step 1: g = 2p + 0.5p = 2.5p = [2.5, -5]; m = 0.1 g; v = 0.001 g^2;
+        // m_hat = g, v_hat = g^2 -> update = g / (|g| + 1e-8) ~ sign(g): p = [0.9, -1.9]
+        // (torch.optim.Adam([p], lr=0.1, weight_decay=0.5) gives the same two steps).
+        let varmap = VarMap::new();
+        let p = varmap.get(2, "p", candle_nn::Init::Const(0.0), DType::F32, &Device::Cpu).unwrap();
+        let var = varmap.data().lock().unwrap()["p"].clone();
+        var.set(&Tensor::new(&[1f32, -2.0], &Device::Cpu).unwrap()).unwrap();
+        let mut opt = Adam::new(&varmap, AdamParams::new(0.1, 0.5)).unwrap();
+        let loss = p.sqr().unwrap().sum_all().unwrap();
+        opt.step(&loss.backward().unwrap()).unwrap();
+        let after = var.as_tensor().to_vec1::<f32>().unwrap();
+        assert!((after[0] - 0.9).abs() < 1e-6 && (after[1] + 1.9).abs() < 1e-6, "{after:?}");
+        // step 2: g = 2.5 p = [2.25, -4.75]; m = 0.9*0.1*g1 + 0.1*g2; v = 0.999*0.001*g1^2 + 0.001*g2^2
+        let g1 = [2.5f64, -5.0];
+        let g2 = [2.25f64, -4.75];
+        let loss = var.as_tensor().sqr().unwrap().sum_all().unwrap();
+        opt.step(&loss.backward().unwrap()).unwrap();
+        let after2 = var.as_tensor().to_vec1::<f32>().unwrap();
+        for i in 0..2 {
+            let m = 0.9 * 0.1 * g1[i] + 0.1 * g2[i];
+            let v = 0.999 * 0.001 * g1[i] * g1[i] + 0.001 * g2[i] * g2[i];
+            let upd = (m / (1.0 - 0.81)) / ((v / (1.0 - 0.999f64.powi(2))).sqrt() + 1e-8);
+            let want = f64::from(after[i]) - 0.1 * upd;
+            assert!((f64::from(after2[i]) - want).abs() < 1e-5, "{i}: {} vs {want}", after2[i]);
+        }
+    }
+
+    #[test]
+    fn state_round_trips_and_mismatches_are_errors() {
+        let varmap = VarMap::new();
+        let p = varmap.get(3, "w", candle_nn::Init::Const(1.0), DType::F32, &Device::Cpu).unwrap();
+        let mut opt = Adam::new(&varmap, AdamParams::new(0.01, 0.0)).unwrap();
+        opt.step(&p.sum_all().unwrap().backward().unwrap()).unwrap();
+        let state = opt.state_tensors();
+        let mut fresh = Adam::new(&varmap, AdamParams::new(0.01, 0.0)).unwrap();
+        fresh.load_state(&state, opt.steps()).unwrap();
+        assert_eq!(fresh.steps(), 1);
+        assert_eq!(fresh.state_tensors()["m.w"].to_vec1::<f32>().unwrap(), state["m.w"].to_vec1::<f32>().unwrap());
+        let mut bad = state.clone();
+        bad.insert("v.w".into(), Tensor::zeros(2, DType::F32, &Device::Cpu).unwrap());
+        assert!(fresh.load_state(&bad, 1).is_err());
+        bad.remove("v.w");
+        assert!(fresh.load_state(&bad, 1).is_err());
+    }
+}

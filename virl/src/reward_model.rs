@@ -1,0 +1,177 @@
+//! [`RewardModel`]: a trained encoder folder, the learned reward as a function of frames and boxes.
+//!
+//! An encoder folder holds two files, both written atomically:
+//!
+//! ```text
+//! DIR/encoder.safetensors   the Checkpoint (config + parameters)
+//! DIR/reward.json           GoalReward: goal embedding g, scale s, form (squared | log_squared)
+//! ```
+//!
+//! Frames of any size are resized to the encoder's input (area averaging, boxes scaled), graphed
+//! with [`Graphify`], embedded in batches of [`RewardModel::BATCH_FRAMES`] and mapped to
+//! `r = -||phi - g||^2 / s` (or the log form).
+
+use std::path::Path;
+
+use candle_core::Device;
+use serde::{Deserialize, Serialize};
+
+use crate::checkpoint::{write_atomic, Checkpoint};
+use crate::error::{Result, VirlError};
+use crate::frame_resize::{resize_area, resize_boxes};
+use crate::graph_batch::GraphBatch;
+use crate::graphify::Graphify;
+use crate::model::VirlModel;
+use crate::object_box::ObjectBox;
+use crate::reward::GoalReward;
+
+/// `reward.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RewardFile {
+    format: String,
+    #[serde(flatten)]
+    reward: GoalReward,
+}
+
+/// A loaded encoder and its goal: frames in, rewards out.
+pub struct RewardModel {
+    checkpoint: Checkpoint,
+    model: VirlModel,
+    /// Goal, scale and form.
+    pub reward: GoalReward,
+    graphify: Graphify,
+    device: Device,
+}
+
+impl std::fmt::Debug for RewardModel {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RewardModel").field("checkpoint", &self.checkpoint).field("reward", &self.reward).finish()
+    }
+}
+
+impl RewardModel {
+    /// The checkpoint's file name inside an encoder folder.
+    pub const ENCODER_FILE: &'static str = "encoder.safetensors";
+    /// The goal's file name inside an encoder folder.
+    pub const REWARD_FILE: &'static str = "reward.json";
+    /// The `format` of `reward.json`.
+    pub const FORMAT: &'static str = "virl-reward-v1";
+    /// Frames embedded per forward pass.
+    pub const BATCH_FRAMES: usize = 64;
+
+    /// A reward model from a checkpoint and its fitted goal.
+    pub fn new(checkpoint: Checkpoint, reward: GoalReward) -> Result<Self> {
+        let e = checkpoint.config.graph.embedding_dim;
+        if reward.goal.len() != e {
+            return Err(VirlError::input(format!(
+                "the goal embedding has {} dims, the encoder's embedding has {e}",
+                reward.goal.len()
+            )));
+        }
+        let model = checkpoint.model()?;
+        let device = Device::Cpu;
+        Ok(Self { checkpoint, model, reward, graphify: Graphify::new(0.0, 0)?, device })
+    }
+
+    /// Loads `dir/encoder.safetensors` and `dir/reward.json`.
+    pub fn load(dir: impl AsRef<Path>) -> Result<Self> {
+        let dir = dir.as_ref();
+        if !dir.is_dir() {
+            return Err(VirlError::input(format!(
+                "{} is not an encoder folder (expected {} and {} in it)",
+                dir.display(),
+                Self::ENCODER_FILE,
+                Self::REWARD_FILE
+            )));
+        }
+        let checkpoint = Checkpoint::load(dir.join(Self::ENCODER_FILE), &Device::Cpu)?;
+        let path = dir.join(Self::REWARD_FILE);
+        let text = std::fs::read(&path).map_err(|source| VirlError::Io { path: path.clone(), source })?;
+        let file: RewardFile = serde_json::from_slice(&text)
+            .map_err(|e| VirlError::input(format!("{}: not a reward file ({e})", path.display())))?;
+        if file.format != Self::FORMAT {
+            return Err(VirlError::input(format!(
+                "{}: format {:?}, expected {:?}",
+                path.display(),
+                file.format,
+                Self::FORMAT
+            )));
+        }
+        if !(file.reward.scale.is_finite() && file.reward.scale > 0.0)
+            || file.reward.goal.iter().any(|g| !g.is_finite())
+        {
+            return Err(VirlError::input(format!("{}: the goal or scale is not finite and positive", path.display())));
+        }
+        Self::new(checkpoint, file.reward)
+    }
+
+    /// Writes the folder (each file atomically).
+    pub fn save(&self, dir: impl AsRef<Path>) -> Result<()> {
+        let dir = dir.as_ref();
+        std::fs::create_dir_all(dir).map_err(|source| VirlError::Io { path: dir.to_path_buf(), source })?;
+        self.checkpoint.save(dir.join(Self::ENCODER_FILE))?;
+        let file = RewardFile { format: Self::FORMAT.into(), reward: self.reward.clone() };
+        let json = serde_json::to_vec_pretty(&file).map_err(|e| VirlError::input(e.to_string()))?;
+        write_atomic(&dir.join(Self::REWARD_FILE), &json)
+    }
+
+    /// The encoder's checkpoint.
+    pub fn checkpoint(&self) -> &Checkpoint {
+        &self.checkpoint
+    }
+
+    /// Side of the encoder's input frames.
+    pub fn image_size_px(&self) -> usize {
+        self.checkpoint.config.image_size_px
+    }
+
+    /// Missed-detection injection at inference (paper A.5): each object's crop is zeroed with
+    /// probability `p`, drawn from a PCG seeded with `seed`.
+    pub fn set_missed_detection(&mut self, p: f64, seed: u64) -> Result<()> {
+        self.graphify = Graphify::new(p, seed)?;
+        Ok(())
+    }
+
+    /// Embeddings `(n, embedding_dim)` of `n` frames `u8 (n, h, w, 3)` with their boxes (in the
+    /// frames' pixels), as rows.
+    pub fn embed(&mut self, frames: &[u8], h: usize, w: usize, boxes: &[Vec<ObjectBox>]) -> Result<Vec<Vec<f32>>> {
+        let n = boxes.len();
+        let frame_bytes = h * w * 3;
+        if frame_bytes == 0 || frames.len() != n * frame_bytes {
+            return Err(VirlError::input(format!(
+                "{} frame bytes for {n} box lists of {h} x {w} x 3 frames",
+                frames.len()
+            )));
+        }
+        let s = self.image_size_px();
+        let mut out = Vec::with_capacity(n);
+        for start in (0..n).step_by(Self::BATCH_FRAMES) {
+            let end = (start + Self::BATCH_FRAMES).min(n);
+            let mut graphs = Vec::with_capacity(end - start);
+            for k in start..end {
+                let frame = &frames[k * frame_bytes..(k + 1) * frame_bytes];
+                if (h, w) == (s, s) {
+                    graphs.push(self.graphify.frame(frame, s, s, &boxes[k])?);
+                } else {
+                    let small = resize_area(frame, h, w, s, s)?;
+                    graphs.push(self.graphify.frame(&small, s, s, &resize_boxes(&boxes[k], h, w, s, s))?);
+                }
+            }
+            let emb = self.model.embed(&GraphBatch::new(&graphs, &self.device)?)?;
+            out.extend(emb.to_vec2::<f32>()?);
+        }
+        Ok(out)
+    }
+
+    /// Rewards of `n` frames (see [`RewardModel::embed`]).
+    pub fn rewards(&mut self, frames: &[u8], h: usize, w: usize, boxes: &[Vec<ObjectBox>]) -> Result<Vec<f32>> {
+        let emb = self.embed(frames, h, w, boxes)?;
+        Ok(self.rewards_of(&emb))
+    }
+
+    /// Rewards of embeddings from [`RewardModel::embed`].
+    pub fn rewards_of(&self, embeddings: &[Vec<f32>]) -> Vec<f32> {
+        embeddings.iter().map(|e| self.reward.reward_of(e)).collect()
+    }
+}
