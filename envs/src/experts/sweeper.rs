@@ -56,9 +56,14 @@ pub struct Expert {
     speed: f32,
     clearance: f32,
     phase: Phase,
-    /// The debris being pushed (all remaining ones for the long stick's sweep).
+    /// The debris being pushed (None: all remaining ones, the long stick's sweep).
     target: Option<usize>,
+    /// A second debris pushed together with `target` (the medium stick takes two neighbours).
+    partner: Option<usize>,
 }
+
+/// Debris height above which the gripper opens its claw while still pushing.
+const RELEASE_Y: f32 = 0.62;
 
 /// Geometry the expert plans with.
 struct Body {
@@ -93,8 +98,15 @@ fn local(robot: Pose2, p: [f32; 2]) -> [f32; 2] {
 impl Expert {
     /// A new expert.
     pub fn new(cfg: ExpertConfig) -> Self {
-        let mut e =
-            Self { cfg, rng: EnvRng::seed(cfg.seed), speed: 1.0, clearance: 0.0, phase: Phase::Choose, target: None };
+        let mut e = Self {
+            cfg,
+            rng: EnvRng::seed(cfg.seed),
+            speed: 1.0,
+            clearance: 0.0,
+            phase: Phase::Choose,
+            target: None,
+            partner: None,
+        };
         e.reset();
         e
     }
@@ -106,6 +118,24 @@ impl Expert {
         self.clearance = self.rng.uniform(0.0, self.cfg.clearance_jitter + f32::EPSILON);
         self.phase = Phase::Choose;
         self.target = None;
+        self.partner = None;
+    }
+
+    /// Where the pushed load is: mean x and lowest y of the target and its partner.
+    fn load_xy(&self, env: &SweepToGoalEnv) -> Option<[f32; 2]> {
+        let t = env.debris_pose(self.target?).xy;
+        Some(match self.partner {
+            Some(p) => {
+                let p = env.debris_pose(p).xy;
+                [(t[0] + p[0]) / 2.0, t[1].min(p[1])]
+            }
+            None => t,
+        })
+    }
+
+    /// Every debris still outside the goal, targets or not: what paths must steer around.
+    fn obstacles(env: &SweepToGoalEnv) -> Vec<usize> {
+        (0..env.spec().num_debris).filter(|&i| !env.debris_in_goal(i)).collect()
     }
 
     fn remaining(env: &SweepToGoalEnv) -> impl Iterator<Item = usize> + '_ {
@@ -114,7 +144,7 @@ impl Expert {
 
     /// The current phase, for debugging and tests.
     pub fn phase_name(&self) -> String {
-        format!("{:?} target {:?}", self.phase, self.target)
+        format!("{:?} target {:?} partner {:?}", self.phase, self.target, self.partner)
     }
 
     /// The action for the current state, written into `out` (length `spec().action_dim`).
@@ -125,7 +155,7 @@ impl Expert {
         let max_speed = 0.8 * self.speed;
         // The gripper squares up below the debris before pushing; its claw must clear the debris
         // while it turns there.
-        let turn_room = if env.config().embodiment == Embodiment::Gripper { body.reach + 0.17 } else { 0.0 };
+        let turn_room = if env.config().embodiment == Embodiment::Gripper { body.reach + 0.1 } else { 0.0 };
         let stand_off = (body.front + 0.12).max(turn_room) + self.clearance;
         let mut drive = [0.0f32, 0.0];
         let mut grip = -1.0f32;
@@ -140,33 +170,24 @@ impl Expert {
                     }
                     let aim = if long {
                         self.target = None;
+                        self.partner = None;
                         sweep_aim(env, &rem, robot, stand_off)
                     } else {
-                        let mut best = (f32::INFINITY, rem[0]);
-                        for &i in &rem {
-                            let d = env.debris_pose(i).xy;
-                            let (dx, dy) = (d[0] - robot.xy[0], d[1] - stand_off - robot.xy[1]);
-                            let cost =
-                                (dx * dx + dy * dy).sqrt() + self.rng.uniform(0.0, self.cfg.order_noise + f32::EPSILON);
-                            if cost < best.0 {
-                                best = (cost, i);
-                            }
-                        }
-                        self.target = Some(best.1);
-                        let d = env.debris_pose(best.1).xy;
+                        let unit = self.plan_first(env, &rem, robot, &body, stand_off);
+                        self.target = Some(unit[0]);
+                        self.partner = unit.get(1).copied();
+                        let d = self.load_xy(env).unwrap_or(robot.xy);
                         [d[0].clamp(-x_limit(&body), x_limit(&body)), d[1] - stand_off]
                     };
                     // The long stick cannot turn far anywhere near a wall: it only steers.
-                    let via = if long { None } else { self.lane_waypoint(env, robot, aim, &body, &rem) };
+                    let via =
+                        if long { None } else { self.lane_waypoint(env, robot, aim, &body, &Self::obstacles(env)) };
                     self.phase = Phase::Approach { aim, via };
                 }
                 Phase::Approach { aim, via } => {
                     // Keep the aim on the (possibly nudged) debris.
-                    let aim = match self.target {
-                        Some(t) => {
-                            let d = env.debris_pose(t).xy;
-                            [d[0].clamp(-x_limit(&body), x_limit(&body)), d[1] - stand_off]
-                        }
+                    let aim = match self.load_xy(env) {
+                        Some(d) => [d[0].clamp(-x_limit(&body), x_limit(&body)), d[1] - stand_off],
                         None => aim,
                     };
                     if let Some(v) = via {
@@ -180,8 +201,9 @@ impl Expert {
                     }
                     // Sticks: push straight away once the debris sits on the face and the robot
                     // roughly faces the goal, instead of stopping to square up.
-                    if let Some(t) = self.target.filter(|_| env.config().embodiment != Embodiment::Gripper) {
-                        let l = local(robot, env.debris_pose(t).xy);
+                    let single = self.partner.is_none();
+                    if let Some(d) = self.load_xy(env).filter(|_| single) {
+                        let l = local(robot, d);
                         let facing = wrap(-robot.angle_rad).abs() < 0.7;
                         if facing && l[1] > 0.0 && l[1] < body.front + 0.3 && l[0].abs() < body.half_face * 0.8 {
                             self.phase = Phase::Push { aim_x: aim[0], grasped: false };
@@ -227,6 +249,13 @@ impl Expert {
                 }
                 Phase::Push { aim_x, grasped } => {
                     let rem: Vec<usize> = Self::remaining(env).collect();
+                    // Of a pair, one may arrive first: push on with the other.
+                    if let (Some(t), Some(p)) = (self.target, self.partner) {
+                        if !rem.contains(&t) || !rem.contains(&p) {
+                            self.partner = None;
+                            self.target = Some(if rem.contains(&t) { t } else { p });
+                        }
+                    }
                     let done = match self.target {
                         Some(t) => !rem.contains(&t),
                         // The sweep goes on until the row is in or the stick is against the
@@ -234,9 +263,14 @@ impl Expert {
                         None => rem.is_empty() || (robot.xy[1] > 0.7 && env.robot_speed() < 0.05),
                     };
                     if done {
-                        let until_y = self.lane_y(env, &rem, &body, stand_off);
-                        self.phase =
-                            if grasped { Phase::Release { steps: 1 } } else { Phase::Retreat { until_y, steps: 12 } };
+                        let until_y = self.lane_y(env, &Self::obstacles(env), &body, stand_off);
+                        // The claw opened on the last stretch: back out at once.
+                        let open = env.finger_width() > 0.6;
+                        self.phase = if grasped && !open {
+                            Phase::Release { steps: 1 }
+                        } else {
+                            Phase::Retreat { until_y, steps: 12 }
+                        };
                         continue;
                     }
                     let (x, grasped) = match self.target {
@@ -245,8 +279,22 @@ impl Expert {
                             let l = local(robot, d);
                             // A debris against a side wall is pushed from the side the robot can reach.
                             let wall_slack = (d[0].abs() - x_limit(&body)).max(0.0) + 0.05;
-                            let lost =
-                                l[1] < 0.0 || l[0].abs() > body.half_face + wall_slack || l[1] > body.front + 0.35;
+                            let off = |l: [f32; 2]| {
+                                l[1] < 0.0 || l[0].abs() > body.half_face + wall_slack || l[1] > body.front + 0.35
+                            };
+                            // A pair that splits: push on with whichever is still on the face.
+                            if let Some(p) = self.partner {
+                                let p_off = off(local(robot, env.debris_pose(p).xy));
+                                if p_off || off(l) {
+                                    self.partner = None;
+                                    if !p_off {
+                                        self.target = Some(p);
+                                    }
+                                    continue;
+                                }
+                            }
+                            let lost = off(l);
+                            let d = self.load_xy(env).unwrap_or(d);
                             if lost && !grasped {
                                 self.phase = Phase::Choose;
                                 continue;
@@ -258,7 +306,10 @@ impl Expert {
                         }
                         None => (aim_x, false),
                     };
-                    if grasped {
+                    // Carry it, and let go just before it is in: the open claw still cups it on
+                    // the last stretch, and no time is lost opening at the top.
+                    let near = self.load_xy(env).is_some_and(|d| d[1] > RELEASE_Y);
+                    if grasped && !near {
                         grip = 1.0;
                     }
                     let heading = bearing(x - robot.xy[0], 1.05 - robot.xy[1]);
@@ -271,8 +322,7 @@ impl Expert {
                 }
                 Phase::Release { steps } => {
                     if steps == 0 {
-                        let rem: Vec<usize> = Self::remaining(env).collect();
-                        let until_y = self.lane_y(env, &rem, &body, stand_off);
+                        let until_y = self.lane_y(env, &Self::obstacles(env), &body, stand_off);
                         self.phase = Phase::Retreat { until_y, steps: 12 };
                         continue;
                     }
@@ -282,7 +332,9 @@ impl Expert {
                 }
                 Phase::Retreat { until_y, steps } => {
                     let rem: Vec<usize> = Self::remaining(env).collect();
-                    let free = !long && until_y.is_finite() && self.can_leave(env, robot, &body, &rem, stand_off);
+                    let free = !long
+                        && until_y.is_finite()
+                        && self.can_leave(env, robot, &body, &rem, &Self::obstacles(env), stand_off);
                     if steps == 0 || robot.xy[1] <= until_y || free {
                         self.phase = Phase::Choose;
                         continue;
@@ -309,17 +361,85 @@ impl Expert {
         }
     }
 
+    /// The debris to push next (one, or two neighbours the medium stick takes at once): the start
+    /// of the plan with the least travel between staging points, each push ending at the top of
+    /// its lane, over every grouping and order of up to six remaining debris (nearest first
+    /// beyond). Random extra costs per plan vary the choice.
+    fn plan_first(
+        &mut self,
+        env: &SweepToGoalEnv,
+        rem: &[usize],
+        robot: Pose2,
+        body: &Body,
+        stand_off: f32,
+    ) -> Vec<usize> {
+        let lim = x_limit(body);
+        let xy: Vec<[f32; 2]> = rem.iter().map(|&i| env.debris_pose(i).xy).collect();
+        let stage = |u: &[usize]| {
+            let x = u.iter().map(|&k| xy[k][0]).sum::<f32>() / u.len() as f32;
+            let y = u.iter().map(|&k| xy[k][1]).fold(f32::INFINITY, f32::min);
+            [x.clamp(-lim, lim), y - stand_off]
+        };
+        let top = crate::world::GOAL_XYXY[1] - body.front;
+        let dist = |a: [f32; 2], b: [f32; 2]| (a[0] - b[0]).hypot(a[1] - b[1]);
+        let noise = self.cfg.order_noise + f32::EPSILON;
+        let n = rem.len();
+        if n > 6 {
+            let mut best = (f32::INFINITY, 0);
+            for k in 0..n {
+                let c = dist(robot.xy, stage(&[k])) + self.rng.uniform(0.0, noise);
+                if c < best.0 {
+                    best = (c, k);
+                }
+            }
+            return vec![rem[best.1]];
+        }
+        // Two debris fit on the face side by side when both centres stay well inside it.
+        let pair_span = 2.0 * body.half_face - 0.1;
+        let pairs = env.config().embodiment == Embodiment::MediumStick;
+        let fits =
+            |a: usize, b: usize| pairs && (xy[a][0] - xy[b][0]).abs() <= pair_span && (xy[a][1] - xy[b][1]).abs() < 0.1;
+        let mut groupings: Vec<Vec<Vec<usize>>> = vec![];
+        group(&(0..n).collect::<Vec<_>>(), &fits, &mut vec![], &mut groupings);
+        let mut best = (f32::INFINITY, vec![0]);
+        for units in groupings {
+            let stages: Vec<[f32; 2]> = units.iter().map(|u| stage(u)).collect();
+            let mut order: Vec<usize> = (0..units.len()).collect();
+            permute(&mut order, 0, &mut |o| {
+                // Every push and turn-around costs about a lane's length of travel.
+                let (mut pos, mut c) = (robot.xy, 1.0 * o.len() as f32);
+                for &k in o {
+                    c += dist(pos, stages[k]);
+                    pos = [stages[k][0], top];
+                }
+                c += self.rng.uniform(0.0, noise);
+                if c < best.0 {
+                    best = (c, units[o[0]].clone());
+                }
+            });
+        }
+        best.1.iter().map(|&k| rem[k]).collect()
+    }
+
     /// Whether the robot, backing out of a lane, can stop and head for some remaining debris:
     /// it can turn in place without touching any, is no higher than the staging points, and has a
     /// clear straight path to the staging point of at least one.
-    fn can_leave(&self, env: &SweepToGoalEnv, robot: Pose2, body: &Body, rem: &[usize], stand_off: f32) -> bool {
-        let pts: Vec<[f32; 2]> = rem.iter().map(|&i| env.debris_pose(i).xy).collect();
+    fn can_leave(
+        &self,
+        env: &SweepToGoalEnv,
+        robot: Pose2,
+        body: &Body,
+        rem: &[usize],
+        obst: &[usize],
+        stand_off: f32,
+    ) -> bool {
+        let pts: Vec<[f32; 2]> = obst.iter().map(|&i| env.debris_pose(i).xy).collect();
         let lowest = pts.iter().map(|d| d[1]).fold(f32::INFINITY, f32::min);
         if robot.xy[1] > lowest - stand_off + 0.3 {
             return false;
         }
         let r = body.reach + crate::shape::STAR_OUTER_RADIUS;
-        pts.iter().enumerate().any(|(k, d)| {
+        pts.iter().enumerate().filter(|&(k, _)| rem.contains(&obst[k])).any(|(k, d)| {
             let aim = [d[0].clamp(-x_limit(body), x_limit(body)), d[1] - stand_off];
             let others = || pts.iter().enumerate().filter(move |&(j, _)| j != k).map(|(_, p)| *p);
             match v_vertex(robot.xy, aim) {
@@ -336,7 +456,7 @@ impl Expert {
         if !lowest.is_finite() {
             return f32::NEG_INFINITY;
         }
-        let clear = (body.reach + crate::shape::STAR_OUTER_RADIUS + 0.04).max(stand_off);
+        let clear = (body.reach + crate::shape::STAR_OUTER_RADIUS - 0.06).max(stand_off);
         (lowest - clear).max(-crate::world::ARENA_HALF + body.reach + 0.05)
     }
 
@@ -350,8 +470,11 @@ impl Expert {
         body: &Body,
         rem: &[usize],
     ) -> Option<[f32; 2]> {
-        let others: Vec<[f32; 2]> =
-            rem.iter().filter(|&&i| Some(i) != self.target).map(|&i| env.debris_pose(i).xy).collect();
+        let others: Vec<[f32; 2]> = rem
+            .iter()
+            .filter(|&&i| Some(i) != self.target && Some(i) != self.partner)
+            .map(|&i| env.debris_pose(i).xy)
+            .collect();
         let r = body.reach + crate::shape::STAR_OUTER_RADIUS;
         let below = robot.xy[1] < aim[1] + 0.05;
         if (robot.xy[0] - aim[0]).abs() < 0.1 || (below && segment_clear(robot.xy, aim, others.iter().copied(), r)) {
@@ -368,16 +491,53 @@ impl Expert {
     }
 }
 
-/// The bottom of a V-shaped path from `from` (backing down) to `aim` (driving up), so the robot
-/// changes lanes turning by about 80 degrees once instead of 90 twice. None when no lane change.
+/// Every way to split `items` into singles and pairs that `fits`, appended to `out`.
+fn group(
+    items: &[usize],
+    fits: &impl Fn(usize, usize) -> bool,
+    cur: &mut Vec<Vec<usize>>,
+    out: &mut Vec<Vec<Vec<usize>>>,
+) {
+    let Some((&first, rest)) = items.split_first() else {
+        out.push(cur.clone());
+        return;
+    };
+    cur.push(vec![first]);
+    group(rest, fits, cur, out);
+    cur.pop();
+    for (j, &other) in rest.iter().enumerate() {
+        if fits(first, other) {
+            let left: Vec<usize> = rest.iter().enumerate().filter(|&(k, _)| k != j).map(|(_, &x)| x).collect();
+            cur.push(vec![first, other]);
+            group(&left, fits, cur, out);
+            cur.pop();
+        }
+    }
+}
+
+/// Calls `f` on every ordering of `v[k..]` (Heap-style swaps, `v` restored afterwards).
+fn permute(v: &mut [usize], k: usize, f: &mut impl FnMut(&[usize])) {
+    if k + 1 >= v.len() {
+        f(v);
+        return;
+    }
+    for i in k..v.len() {
+        v.swap(k, i);
+        permute(v, k + 1, f);
+        v.swap(k, i);
+    }
+}
+
+/// Where a lane change from `from` (backing down) to `aim` (driving up) turns: just below the
+/// staging point, so the robot backs diagonally into the new lane and only straightens up on the
+/// short way up to it (a V with its vertex halfway wasted a deep dip and an 80-degree turn).
+/// None when no lane change.
 fn v_vertex(from: [f32; 2], aim: [f32; 2]) -> Option<[f32; 2]> {
     let dx = aim[0] - from[0];
     if dx.abs() < 0.1 {
         return None;
     }
-    // Each leg leans at most 40 degrees from vertical.
-    let depth = (dx.abs() / 2.0 / 40f32.to_radians().tan()).max(0.2);
-    Some([from[0] + dx / 2.0, (aim[1] - depth).max(-crate::world::ARENA_HALF + 0.35)])
+    Some([aim[0], (aim[1] - 0.2).max(-crate::world::ARENA_HALF + 0.35)])
 }
 
 /// The long stick's staging point: under the lowest remaining debris, at the x closest to its
