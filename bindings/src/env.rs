@@ -3,6 +3,7 @@
 use crate::arrays::{read_f32, slice, writable, zeros};
 use crate::config::{PyEnvConfig, PyEnvSpec};
 use crate::error::VirlResult;
+use crate::reward_model::{lock, PyRewardModel, SharedReward};
 use numpy::{PyArray1, PyArray2, PyArray3};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
@@ -13,6 +14,8 @@ use virl_envs::{EnvSpec, ObjectBox, Renderer, SweepToGoalEnv};
 pub(crate) struct PyEnv {
     env: SweepToGoalEnv,
     frame_size: u32,
+    reward: Option<SharedReward>,
+    last_env_reward: f32,
 }
 
 #[pymethods]
@@ -21,7 +24,7 @@ impl PyEnv {
     #[pyo3(signature = (config, frame_size))]
     fn new(config: PyRef<'_, PyEnvConfig>, frame_size: u32) -> VirlResult<Self> {
         Renderer::new(frame_size)?;
-        Ok(Self { env: SweepToGoalEnv::new(config.0.clone())?, frame_size })
+        Ok(Self { env: SweepToGoalEnv::new(config.0.clone())?, frame_size, reward: None, last_env_reward: 0.0 })
     }
 
     /// Starts a new episode; with a seed the random stream restarts from it.
@@ -31,10 +34,33 @@ impl PyEnv {
     }
 
     /// One step with a float32 action of shape `(action_dim,)`: `(reward, eval_score, truncated)`.
+    /// With a reward model attached, `reward` is the learned reward of the frame after the step
+    /// and `last_env_reward` the environment's.
     fn step(&mut self, py: Python<'_>, action: &Bound<'_, PyAny>) -> VirlResult<(f32, f32, bool)> {
         let a = read_f32(action, "action", &[self.env.spec().action_dim])?;
-        let o = py.detach(|| self.env.step(&a))?;
-        Ok((o.reward, o.eval_score, o.truncated))
+        let (env, model) = (&mut self.env, &self.reward);
+        let (o, learned) = py.detach(|| -> VirlResult<_> {
+            let o = env.step(&a)?;
+            let learned = match model {
+                Some(m) => Some(lock(m)?.rewards(std::slice::from_mut(env))?[0]),
+                None => None,
+            };
+            Ok((o, learned))
+        })?;
+        self.last_env_reward = o.reward;
+        Ok((learned.unwrap_or(o.reward), o.eval_score, o.truncated))
+    }
+
+    /// Attaches a learned reward (or detaches it with None): `step` then returns it.
+    #[pyo3(signature = (model=None))]
+    fn set_reward_model(&mut self, model: Option<PyRef<'_, PyRewardModel>>) {
+        self.reward = model.map(|m| m.inner.clone());
+    }
+
+    /// The environment's own reward at the last step (the same as `step`'s without a model).
+    #[getter]
+    fn last_env_reward(&self) -> f32 {
+        self.last_env_reward
     }
 
     /// The state vector, a fresh float32 array of shape `(state_dim,)`.

@@ -1,4 +1,4 @@
-//! Maps [`EnvError`] onto the Python exception tree rooted at `virl.VirlError`.
+//! Maps [`EnvError`] and [`virl::VirlError`] onto the Python exception tree rooted at `virl.VirlError`.
 //!
 //! The exception classes are plain Python classes in `virl/errors.py` (so they can inherit from
 //! both `VirlError` and `ValueError`); this module looks them up once and raises them.
@@ -14,12 +14,16 @@ const CONFIG: &str = "ConfigError";
 const ACTION: &str = "ActionError";
 const INPUT: &str = "InputError";
 const EPISODE_OVER: &str = "EpisodeOverError";
+const ENCODER: &str = "EncoderError";
+const BASE: &str = "VirlError";
 
 /// A Rust-side error on its way to Python.
 #[derive(Debug)]
 pub(crate) enum VirlErr {
     /// An error of the env crate.
     Env(EnvError),
+    /// An error of the method crate (encoders, checkpoints, datasets).
+    Virl(virl::VirlError),
     /// A bad argument caught in the bindings: (class name in `virl.errors`, message).
     Input(&'static str, String),
     /// A Python error raised while building a result.
@@ -35,6 +39,12 @@ impl From<PyErr> for VirlErr {
 impl From<EnvError> for VirlErr {
     fn from(e: EnvError) -> Self {
         VirlErr::Env(e)
+    }
+}
+
+impl From<virl::VirlError> for VirlErr {
+    fn from(e: virl::VirlError) -> Self {
+        VirlErr::Virl(e)
     }
 }
 
@@ -59,6 +69,24 @@ fn class_of(e: &EnvError) -> &'static str {
     }
 }
 
+fn virl_class_of(e: &virl::VirlError) -> &'static str {
+    use virl::VirlError as V;
+    match e {
+        V::Candle(_) => BASE,
+        V::Dataset(_) => INPUT,
+        V::InvalidInput(_) => INPUT,
+        V::InvalidConfig(_) | V::UnknownPreset { .. } => CONFIG,
+        V::Io { .. }
+        | V::Encoder(_)
+        | V::CheckpointCorrupt { .. }
+        | V::CheckpointMissingTensor { .. }
+        | V::CheckpointUnexpectedTensor { .. }
+        | V::CheckpointShapeMismatch { .. }
+        | V::CheckpointDtypeMismatch { .. }
+        | V::CheckpointConfig { .. } => ENCODER,
+    }
+}
+
 fn raise(py: Python<'_>, class: &str, msg: String) -> PyErr {
     static ERRORS: PyOnceLock<Py<PyModule>> = PyOnceLock::new();
     let module = ERRORS.get_or_try_init(py, || py.import("virl.errors").map(Bound::unbind));
@@ -73,6 +101,7 @@ impl From<VirlErr> for PyErr {
     fn from(e: VirlErr) -> Self {
         Python::attach(|py| match e {
             VirlErr::Env(e) => raise(py, class_of(&e), e.to_string()),
+            VirlErr::Virl(e) => raise(py, virl_class_of(&e), e.to_string()),
             VirlErr::Input(class, msg) => raise(py, class, msg),
             VirlErr::Py(e) => e,
         })

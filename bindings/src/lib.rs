@@ -1,13 +1,15 @@
 //! # virl-py
 //!
-//! The `virl._native` extension module: thin pyo3 wrappers over `virl-envs`. It holds no
+//! The `virl._native` extension module: thin pyo3 wrappers over `virl-envs` and `virl`. It holds no
 //! environment logic, only argument checks, numpy conversion, GIL release (`py.detach`) and
 //! error mapping; the Python package `virl` (gymnasium classes, registration) sits on top.
 
 mod arrays;
 mod config;
+mod demos;
 mod env;
 mod error;
+mod reward_model;
 mod vec_env;
 
 use pyo3::prelude::*;
@@ -24,6 +26,10 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<config::PyEnvSpec>()?;
     m.add_class::<env::PyEnv>()?;
     m.add_class::<vec_env::PyVecEnv>()?;
+    m.add_class::<reward_model::PyRewardModel>()?;
+    m.add_function(wrap_pyfunction!(demos::generate_demos, m)?)?;
+    m.add_function(wrap_pyfunction!(demos::read_video, m)?)?;
+    m.add("BUILTIN_ENCODERS", virl::builtin_encoders::NAMES.to_vec())?;
     m.add("MAX_DEBRIS", MAX_DEBRIS)?;
     m.add("EMBODIMENTS", names(Embodiment::ALL, Embodiment::name))?;
     m.add("VARIANTS", names(Variant::ALL, Variant::name))?;

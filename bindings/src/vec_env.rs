@@ -4,6 +4,7 @@ use crate::arrays::{read_f32, read_vec, slice, writable, zeros};
 use crate::config::{PyEnvConfig, PyEnvSpec};
 use crate::env::boxes_dict;
 use crate::error::VirlResult;
+use crate::reward_model::{lock, PyRewardModel, SharedReward};
 use numpy::{PyArray1, PyArray2, PyArray4};
 use pyo3::prelude::*;
 use pyo3::types::PyList;
@@ -34,6 +35,12 @@ pub(crate) struct PyVecEnv {
     vec: VecEnv,
     frame_size: u32,
     pixels: bool,
+    reward: Option<SharedReward>,
+    /// The environment rewards of the last step when a reward model replaced them.
+    last_env_rewards: Vec<f32>,
+    /// Render buffers for the reward model: states and frames at its size.
+    scratch_states: Vec<f32>,
+    scratch_frames: Vec<u8>,
 }
 
 impl PyVecEnv {
@@ -72,8 +79,57 @@ impl PyVecEnv {
     }
 }
 
+impl PyVecEnv {
+    /// Replaces the step's rewards by the learned reward of every env's new frame (one batch),
+    /// keeping the environment's in `last_env_rewards`.
+    fn learned_rewards(&mut self, py: Python<'_>, rw: &mut StepViews<'_>) -> VirlResult<()> {
+        let Some(model) = &self.reward else { return Ok(()) };
+        let n = self.vec.num_envs();
+        let rewards = slice(&mut rw.rewards)?;
+        self.last_env_rewards.clear();
+        self.last_env_rewards.extend_from_slice(rewards);
+        let size = lock(model)?.render_size_px();
+        let reuse = self.pixels && size == self.frame_size;
+        let frames: Option<&[u8]> = match (&mut rw.frames, reuse) {
+            (Some(f), true) => Some(slice(f)?),
+            _ => None,
+        };
+        let (vec, states, scratch) = (&mut self.vec, &mut self.scratch_states, &mut self.scratch_frames);
+        let learned = py.detach(|| -> VirlResult<Vec<f32>> {
+            let frames = match frames {
+                Some(f) => f,
+                None => {
+                    // A reset with an all-false mask only observes: render at the model's size.
+                    states.resize(n * vec.spec().state_dim, 0.0);
+                    scratch.resize(n * (size as usize).pow(2) * 3, 0);
+                    vec.reset(Some(&vec![false; n]), None, states, Some((scratch, size)))?;
+                    scratch
+                }
+            };
+            Ok(lock(model)?.rewards_of_rendered(vec.envs(), Some(frames))?)
+        })?;
+        rewards.copy_from_slice(&learned);
+        Ok(())
+    }
+}
+
 #[pymethods]
 impl PyVecEnv {
+    /// Attaches a learned reward (or detaches it with None): `step` then returns it, batched
+    /// over the envs, and `last_env_rewards` the environments' own.
+    #[pyo3(signature = (model=None))]
+    fn set_reward_model(&mut self, model: Option<PyRef<'_, PyRewardModel>>) {
+        self.reward = model.map(|m| m.inner.clone());
+        self.last_env_rewards.clear();
+    }
+
+    /// The environments' own rewards at the last step (float32, `(n,)`): with a reward model
+    /// attached; without one, `step`'s rewards are these.
+    #[getter]
+    fn last_env_rewards<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f32>> {
+        PyArray1::from_slice(py, &self.last_env_rewards)
+    }
+
     #[new]
     #[pyo3(signature = (config, num_envs, seed, frame_size, pixels))]
     fn new(
@@ -85,7 +141,15 @@ impl PyVecEnv {
     ) -> VirlResult<Self> {
         Renderer::new(frame_size)?;
         let vec = VecEnv::new(config.0.clone(), num_envs, seed)?;
-        Ok(Self { vec, frame_size, pixels })
+        Ok(Self {
+            vec,
+            frame_size,
+            pixels,
+            reward: None,
+            last_env_rewards: Vec::new(),
+            scratch_states: Vec::new(),
+            scratch_frames: Vec::new(),
+        })
     }
 
     /// Resets the envs where `mask` (bool, `(n,)`) is true, all when None, reseeding env `i`
@@ -126,6 +190,9 @@ impl PyVecEnv {
         let (vec, size) = (&mut self.vec, self.frame_size);
         let (bufs, ok) = rw.buffers(size)?;
         let ended = py.detach(|| step_batch(vec, &a, bufs, ok))?;
+        if self.reward.is_some() {
+            self.learned_rewards(py, &mut rw)?;
+        }
         drop(rw);
         let (fin_s, fin_f) = if same_step && ended { self.restart_ended(py, &states, &frames)? } else { (None, None) };
         Ok((states, frames, rewards, scores, success, truncated, fin_s, fin_f))

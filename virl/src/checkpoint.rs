@@ -164,10 +164,15 @@ impl Checkpoint {
     pub fn load(path: impl AsRef<Path>, device: &Device) -> Result<Self> {
         let path = path.as_ref();
         let bytes = std::fs::read(path).map_err(io_err(path))?;
-        let config = Self::config_of(path, &bytes)?;
+        Self::from_bytes(&bytes, path, device)
+    }
+
+    /// [`Checkpoint::load`] from the bytes of a file; `origin` names it in errors.
+    pub fn from_bytes(bytes: &[u8], origin: &Path, device: &Device) -> Result<Self> {
+        let config = Self::config_of(origin, bytes)?;
         let ckpt = Self::init(&config, device)?;
-        let st = SafeTensors::deserialize(&bytes).map_err(|e| corrupt(path, e))?;
-        copy_checked(&st, &ckpt.varmap, "", path, true)?;
+        let st = SafeTensors::deserialize(bytes).map_err(|e| corrupt(origin, e))?;
+        copy_checked(&st, &ckpt.varmap, "", origin, true)?;
         Ok(ckpt)
     }
 

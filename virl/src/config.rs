@@ -291,7 +291,7 @@ impl VirlConfig {
             },
             decoder: DecoderConfig { target_size_px: 16, channels: vec![32, 16] },
             tcc: TccConfig::default(),
-            lambda_rec: 1.0,
+            lambda_rec: 10.0,
             pretrain: PretrainConfig {
                 batch_videos: 4,
                 frames_per_video: 8,

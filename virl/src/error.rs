@@ -12,6 +12,10 @@ pub enum VirlError {
     #[error("dataset: {0}")]
     Dataset(String),
 
+    /// An encoder folder or built-in name cannot be used (missing, unknown, bad `reward.json`).
+    #[error("encoder: {0}")]
+    Encoder(String),
+
     /// A tensor operation failed inside candle.
     #[error("tensor operation failed: {0}")]
     Candle(#[from] candle_core::Error),

@@ -48,6 +48,8 @@
 //! [candle]: https://crates.io/crates/candle-core
 #![warn(missing_docs)]
 mod adam;
+#[cfg(feature = "builtin-encoders")]
+pub mod builtin_encoders;
 mod checkpoint;
 mod config;
 mod conv2d;
@@ -55,6 +57,8 @@ mod decoder;
 #[cfg(feature = "envs")]
 pub mod demo_dataset;
 mod encoder;
+#[cfg(feature = "envs")]
+mod env_reward;
 mod error;
 pub mod frame_resize;
 mod frozen_batch_norm;
@@ -82,6 +86,8 @@ pub use config::{
 pub use conv2d::Conv2d;
 pub use decoder::Decoder;
 pub use encoder::VirlEncoder;
+#[cfg(feature = "envs")]
+pub use env_reward::{object_box, EnvReward};
 pub use error::{Result, VirlError};
 pub use frozen_batch_norm::FrozenBatchNorm2d;
 pub use graph_batch::GraphBatch;

@@ -391,7 +391,11 @@ impl Pretrainer {
         }
         self.save_state()?;
         let reward = self.fit_reward(train, opts.reward_form)?;
-        let model = RewardModel::new(self.checkpoint.clone(), reward)?;
+        let mut model = RewardModel::new(self.checkpoint.clone(), reward)?;
+        let source = train.first().map(|v| v.source_size_px);
+        if train.iter().all(|v| Some(v.source_size_px) == source) {
+            model.source_frame_px = source;
+        }
         model.save(&self.out)?;
         Ok(model)
     }

@@ -30,6 +30,9 @@ use crate::reward::GoalReward;
 #[serde(deny_unknown_fields)]
 struct RewardFile {
     format: String,
+    /// Side of the frames the goal was fitted on, as stored (before resizing to the encoder).
+    #[serde(default)]
+    source_frame_px: Option<usize>,
     #[serde(flatten)]
     reward: GoalReward,
 }
@@ -40,6 +43,8 @@ pub struct RewardModel {
     model: VirlModel,
     /// Goal, scale and form.
     pub reward: GoalReward,
+    /// Side of the frames the goal was fitted on, before resizing (None: the encoder's input).
+    pub source_frame_px: Option<usize>,
     graphify: Graphify,
     device: Device,
 }
@@ -71,27 +76,35 @@ impl RewardModel {
         }
         let model = checkpoint.model()?;
         let device = Device::Cpu;
-        Ok(Self { checkpoint, model, reward, graphify: Graphify::new(0.0, 0)?, device })
+        Ok(Self { checkpoint, model, reward, source_frame_px: None, graphify: Graphify::new(0.0, 0)?, device })
     }
 
     /// Loads `dir/encoder.safetensors` and `dir/reward.json`.
     pub fn load(dir: impl AsRef<Path>) -> Result<Self> {
         let dir = dir.as_ref();
         if !dir.is_dir() {
-            return Err(VirlError::input(format!(
+            return Err(VirlError::Encoder(format!(
                 "{} is not an encoder folder (expected {} and {} in it)",
                 dir.display(),
                 Self::ENCODER_FILE,
                 Self::REWARD_FILE
             )));
         }
-        let checkpoint = Checkpoint::load(dir.join(Self::ENCODER_FILE), &Device::Cpu)?;
-        let path = dir.join(Self::REWARD_FILE);
-        let text = std::fs::read(&path).map_err(|source| VirlError::Io { path: path.clone(), source })?;
-        let file: RewardFile = serde_json::from_slice(&text)
-            .map_err(|e| VirlError::input(format!("{}: not a reward file ({e})", path.display())))?;
+        let read = |name: &str| {
+            let path = dir.join(name);
+            std::fs::read(&path).map_err(|source| VirlError::Io { path, source })
+        };
+        Self::from_bytes(&read(Self::ENCODER_FILE)?, &read(Self::REWARD_FILE)?, dir)
+    }
+
+    /// [`RewardModel::load`] from the two files' bytes; `origin` (the folder) names them in errors.
+    pub fn from_bytes(encoder: &[u8], reward_json: &[u8], origin: &Path) -> Result<Self> {
+        let checkpoint = Checkpoint::from_bytes(encoder, &origin.join(Self::ENCODER_FILE), &Device::Cpu)?;
+        let path = origin.join(Self::REWARD_FILE);
+        let file: RewardFile = serde_json::from_slice(reward_json)
+            .map_err(|e| VirlError::Encoder(format!("{}: not a reward file ({e})", path.display())))?;
         if file.format != Self::FORMAT {
-            return Err(VirlError::input(format!(
+            return Err(VirlError::Encoder(format!(
                 "{}: format {:?}, expected {:?}",
                 path.display(),
                 file.format,
@@ -101,9 +114,34 @@ impl RewardModel {
         if !(file.reward.scale.is_finite() && file.reward.scale > 0.0)
             || file.reward.goal.iter().any(|g| !g.is_finite())
         {
-            return Err(VirlError::input(format!("{}: the goal or scale is not finite and positive", path.display())));
+            return Err(VirlError::Encoder(format!(
+                "{}: the goal or scale is not finite and positive",
+                path.display()
+            )));
         }
-        Self::new(checkpoint, file.reward)
+        let mut model =
+            Self::new(checkpoint, file.reward).map_err(|e| VirlError::Encoder(format!("{}: {e}", path.display())))?;
+        model.source_frame_px = file.source_frame_px;
+        Ok(model)
+    }
+
+    /// Opens an encoder by name: `builtin:NAME` (see [`crate::builtin_encoders`]) or a folder.
+    pub fn open(spec: &str) -> Result<Self> {
+        match spec.strip_prefix("builtin:") {
+            #[cfg(feature = "builtin-encoders")]
+            Some(name) => crate::builtin_encoders::load(name),
+            #[cfg(not(feature = "builtin-encoders"))]
+            Some(name) => Err(VirlError::input(format!(
+                "builtin:{name}: this build of virl has no built-in encoders (feature `builtin-encoders`)"
+            ))),
+            None => Self::load(spec),
+        }
+    }
+
+    /// The side at which a simulator should render frames for this reward: the stored size of
+    /// the frames its goal was fitted on (they are resized to the encoder's input like those).
+    pub fn render_size_px(&self) -> usize {
+        self.source_frame_px.unwrap_or_else(|| self.image_size_px())
     }
 
     /// Writes the folder (each file atomically).
@@ -111,7 +149,11 @@ impl RewardModel {
         let dir = dir.as_ref();
         std::fs::create_dir_all(dir).map_err(|source| VirlError::Io { path: dir.to_path_buf(), source })?;
         self.checkpoint.save(dir.join(Self::ENCODER_FILE))?;
-        let file = RewardFile { format: Self::FORMAT.into(), reward: self.reward.clone() };
+        let file = RewardFile {
+            format: Self::FORMAT.into(),
+            source_frame_px: self.source_frame_px,
+            reward: self.reward.clone(),
+        };
         let json = serde_json::to_vec_pretty(&file).map_err(|e| VirlError::input(e.to_string()))?;
         write_atomic(&dir.join(Self::REWARD_FILE), &json)
     }

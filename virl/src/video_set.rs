@@ -20,6 +20,9 @@ pub struct TrainVideo {
     pub debris: usize,
     /// Frame side in pixels.
     pub size_px: usize,
+    /// Side of the frames as stored, before resizing to `size_px` (the size a simulator should
+    /// render at to show the encoder the same pixels).
+    pub source_size_px: usize,
     /// `t * size * size * 3` bytes.
     pub frames: Vec<u8>,
     /// `t` lists of boxes.
@@ -53,7 +56,16 @@ impl TrainVideo {
             return Err(VirlError::input(format!("video {name}: frame {k} has no object boxes")));
         }
         let debris = boxes[0].iter().filter(|b| b.class == crate::ObjectClass::Debris).count();
-        Ok(Self { name, embodiment: embodiment.into(), debris, size_px, frames, boxes, eval_scores: None })
+        Ok(Self {
+            name,
+            embodiment: embodiment.into(),
+            debris,
+            size_px,
+            source_size_px: size_px,
+            frames,
+            boxes,
+            eval_scores: None,
+        })
     }
 
     /// Number of frames.
@@ -181,6 +193,7 @@ mod loader {
                     scaled.push(resize_boxes(b, h, w, size_px, size_px));
                 }
                 let mut v = TrainVideo::new(name, emb.clone(), size_px, frames, scaled)?;
+                v.source_size_px = h;
                 if let Some(a) = &video.annotations {
                     v.debris = a.env_config.num_debris;
                     v.eval_scores = Some(a.eval_scores.clone());

@@ -6,6 +6,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 __all__ = [
+    "BUILTIN_ENCODERS",
     "COLOURS",
     "DEBRIS_SHAPES",
     "EMBODIMENTS",
@@ -16,8 +17,11 @@ __all__ = [
     "Env",
     "EnvConfig",
     "EnvSpec",
+    "RewardModel",
     "VecEnv",
     "__version__",
+    "generate_demos",
+    "read_video",
 ]
 
 __version__: str
@@ -28,6 +32,39 @@ LAYOUTS: list[str]
 DEBRIS_SHAPES: list[str]
 COLOURS: list[str]
 REWARDS: list[str]
+BUILTIN_ENCODERS: list[str]
+
+def generate_demos(
+    out: str,
+    embodiments: list[str],
+    debris: list[int],
+    variant: str,
+    episodes: int,
+    valid_fraction: float,
+    size: int,
+    seed: int,
+    max_steps: int | None = None,
+    progress: Any = None,
+) -> str: ...
+def read_video(path: str) -> tuple[NDArray[np.uint8], str | None]: ...
+
+@final
+class RewardModel:
+    """A learned VIRL reward: an encoder folder or ``builtin:NAME``, shared by the envs it is
+    attached to. ``boxes`` are dicts as ``Env.object_boxes()`` returns."""
+
+    def __new__(cls, encoder: str, missed_detection_p: float = 0.0, seed: int = 0) -> RewardModel: ...
+    def rewards(self, frames: NDArray[np.uint8], boxes: list[dict[str, Any]]) -> NDArray[np.float32]: ...
+    def embed(self, frames: NDArray[np.uint8], boxes: list[dict[str, Any]]) -> NDArray[np.float32]: ...
+    def goal(self) -> dict[str, Any]: ...
+    @property
+    def source(self) -> str: ...
+    @property
+    def image_size_px(self) -> int: ...
+    @property
+    def render_size_px(self) -> int: ...
+    @property
+    def embedding_dim(self) -> int: ...
 
 @final
 class EnvSpec:
@@ -103,6 +140,9 @@ class Env:
     def state(self) -> NDArray[np.float32]: ...
     def render(self) -> NDArray[np.uint8]: ...
     def object_boxes(self) -> dict[str, Any]: ...
+    def set_reward_model(self, model: RewardModel | None = None) -> None: ...
+    @property
+    def last_env_reward(self) -> float: ...
     @property
     def eval_score(self) -> float: ...
     @property
@@ -151,6 +191,9 @@ class VecEnv:
     ]: ...
     def render(self) -> NDArray[np.uint8]: ...
     def object_boxes(self) -> list[dict[str, Any]]: ...
+    def set_reward_model(self, model: RewardModel | None = None) -> None: ...
+    @property
+    def last_env_rewards(self) -> NDArray[np.float32]: ...
     @property
     def num_envs(self) -> int: ...
     @property

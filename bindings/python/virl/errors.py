@@ -1,7 +1,7 @@
 """The exception tree of ``virl``.
 
 Every error raised by the native module is a :class:`VirlError`. Errors caused by what the
-caller passed (a bad config, action, frame size, mask or seed array) also subclass
+caller passed (a bad config, action, frame size, mask, seed array or encoder) also subclass
 :class:`ValueError`, so code that catches ``ValueError`` keeps working.
 
 This module imports nothing from the native extension: the extension looks these classes up
@@ -13,6 +13,7 @@ from __future__ import annotations
 __all__ = [
     "ActionError",
     "ConfigError",
+    "EncoderError",
     "EpisodeOverError",
     "InputError",
     "VirlError",
@@ -33,6 +34,12 @@ class ConfigError(InputError):
 
 class ActionError(InputError):
     """An action had the wrong shape or dtype, or a non-finite value."""
+
+
+class EncoderError(InputError):
+    """An encoder could not be loaded: a missing folder or file, an unknown built-in name, or a
+    checkpoint that is truncated, corrupt or does not match its config (the message names the
+    file and tensor)."""
 
 
 class EpisodeOverError(VirlError, RuntimeError):

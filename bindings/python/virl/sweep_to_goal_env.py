@@ -13,6 +13,7 @@ import numpy as np
 from gymnasium.utils import EzPickle
 
 from virl import _native
+from virl.errors import ConfigError
 from virl.spaces import (
     ObsType,
     action_space,
@@ -42,16 +43,37 @@ CONFIG_FIELDS = (
 )
 
 
+#: ``reward=`` values beside the native reward kinds (``dense``, ``sparse``): ``"env"`` is the
+#: environment's own (dense) reward, ``"virl"`` the learned reward of an encoder.
+LEARNED_REWARD = "virl"
+ENV_REWARD = "env"
+
+
 def native_config(kwargs: dict[str, Any]) -> _native.EnvConfig:
     """The native config from a constructor's keywords (``None`` takes the Rust default)."""
-    return _native.EnvConfig(**{k: kwargs[k] for k in CONFIG_FIELDS})
+    fields = {k: kwargs[k] for k in CONFIG_FIELDS}
+    if fields["reward"] in (ENV_REWARD, LEARNED_REWARD):
+        fields["reward"] = None  # the environment's default (dense) reward
+    return _native.EnvConfig(**fields)
+
+
+def reward_model(
+    config: _native.EnvConfig, reward: str | None, encoder: str | None, missed_detection_p: float
+) -> _native.RewardModel | None:
+    """The learned reward for ``reward="virl"``: ``encoder`` (a folder or ``builtin:NAME``), by
+    default the built-in encoder that never saw this embodiment; None for any other reward."""
+    if reward != LEARNED_REWARD:
+        if encoder is not None:
+            raise ConfigError(f'encoder={encoder!r} is only used with reward="virl" (reward is {reward!r})')
+        return None
+    return _native.RewardModel(encoder or f"builtin:{config.embodiment}", missed_detection_p)
 
 
 class SweepToGoalEnv(gym.Env[ObsType, np.ndarray], EzPickle):
     """Sweep the debris into the goal zone at the top of the arena.
 
     Config arguments (``embodiment``, ``num_debris``, ``layout``, ``variant``, ``debris_shape``,
-    ``debris_colour``, ``goal_colour``, ``target_shape``, ``same_shape_k``, ``reward``,
+    ``debris_colour``, ``goal_colour``, ``target_shape``, ``same_shape_k``,
     ``max_episode_steps``) are those of ``virl._native.EnvConfig``; ``None`` takes the Rust default.
     Episodes end by truncation only, after ``max_episode_steps`` steps (from the native spec:
     100, long stick 50, unless set).
@@ -62,9 +84,18 @@ class SweepToGoalEnv(gym.Env[ObsType, np.ndarray], EzPickle):
         frame_size: side of the rendered frames in pixels (observations and ``render()``).
         render_mode: ``None`` or ``"rgb_array"``.
         with_boxes: add ``info["object_boxes"]``, the ground-truth boxes of the current frame.
+        reward: ``"env"`` (default: the environment's dense reward), ``"dense"``, ``"sparse"``, or
+            ``"virl"``: the learned reward of the frame after each step, computed in Rust by the
+            encoder with the simulator's boxes (the environment's reward is then in
+            ``info["env_reward"]``).
+        encoder: with ``reward="virl"``, an encoder folder (``virl pretrain --out``) or
+            ``"builtin:NAME"``; default ``"builtin:<embodiment>"``, the built-in encoder that never
+            saw this embodiment (cross-embodiment, as in the paper).
+        missed_detection_p: with ``reward="virl"``, the chance that each object's crop is zeroed
+            (the paper's missed-detection ablation).
 
     ``info`` always carries ``eval_score`` (fraction of counted debris entirely in the goal) and
-    ``is_success`` (score 1). Pickling rebuilds the environment from its arguments.
+    ``is_success`` (score 1), and with ``reward="virl"`` after a step ``env_reward``. Pickling rebuilds the environment from its arguments.
     """
 
     metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": None}  # noqa: RUF012
@@ -87,6 +118,8 @@ class SweepToGoalEnv(gym.Env[ObsType, np.ndarray], EzPickle):
         frame_size: int = 112,
         render_mode: str | None = None,
         with_boxes: bool = False,
+        encoder: str | None = None,
+        missed_detection_p: float = 0.0,
     ) -> None:
         kwargs = dict(locals())
         kwargs.pop("self")
@@ -95,6 +128,8 @@ class SweepToGoalEnv(gym.Env[ObsType, np.ndarray], EzPickle):
         check_render_mode(render_mode)
         self.config = native_config(kwargs)
         self.native = _native.Env(self.config, frame_size)
+        self.reward_model = reward_model(self.config, reward, encoder, missed_detection_p)
+        self.native.set_reward_model(self.reward_model)
         self.native_spec = self.native.spec
         self.render_mode = render_mode
         self.with_boxes = with_boxes
@@ -112,11 +147,13 @@ class SweepToGoalEnv(gym.Env[ObsType, np.ndarray], EzPickle):
         frames = self.native.render() if self.observation != "state" else None
         return compose(self.observation, states, frames)  # type: ignore[arg-type]
 
-    def _info(self) -> dict[str, Any]:
+    def _info(self, stepped: bool = False) -> dict[str, Any]:
         info: dict[str, Any] = {
             "eval_score": self.native.eval_score,
             "is_success": self.native.is_success,
         }
+        if stepped and self.reward_model is not None:
+            info["env_reward"] = self.native.last_env_reward
         if self.with_boxes:
             info["object_boxes"] = self.native.object_boxes()
         return info
@@ -133,7 +170,7 @@ class SweepToGoalEnv(gym.Env[ObsType, np.ndarray], EzPickle):
         """One step; raises ``virl.ActionError`` for a malformed or non-finite action and
         ``virl.EpisodeOverError`` after truncation without a reset."""
         reward, _score, truncated = self.native.step(as_action_array(action))
-        return self._observe(), float(reward), False, bool(truncated), self._info()
+        return self._observe(), float(reward), False, bool(truncated), self._info(stepped=True)
 
     def render(self) -> np.ndarray | None:  # type: ignore[override]
         """The current frame (``render_mode="rgb_array"``), else None."""

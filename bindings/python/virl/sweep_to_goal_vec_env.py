@@ -24,7 +24,7 @@ from virl.spaces import (
     compose,
     observation_space,
 )
-from virl.sweep_to_goal_env import native_config
+from virl.sweep_to_goal_env import native_config, reward_model
 
 __all__ = ["SweepToGoalVecEnv"]
 
@@ -56,6 +56,8 @@ class SweepToGoalVecEnv(VectorEnv[ObsType, np.ndarray, np.ndarray], EzPickle):
             ``info["final_obs"]`` and last info in ``info["final_info"]``, gymnasium-style).
 
     ``reset(seed=s)`` seeds env ``i`` with ``s + i``; a sequence of seeds seeds each env.
+    With ``reward="virl"`` the rewards are the learned reward of every env's new frame, computed
+    in one Rust batch, and ``info["env_reward"]`` holds the environments' own.
     ``info`` carries ``eval_score`` (float32, ``(n,)``) and ``is_success`` (bool, ``(n,)``) with
     gymnasium's ``_key`` masks, and with ``with_boxes`` ``object_boxes``: one dict per env as in
     ``SweepToGoalEnv``.
@@ -87,6 +89,8 @@ class SweepToGoalVecEnv(VectorEnv[ObsType, np.ndarray, np.ndarray], EzPickle):
         render_mode: str | None = None,
         with_boxes: bool = False,
         autoreset_mode: AutoresetMode | str = AutoresetMode.DISABLED,
+        encoder: str | None = None,
+        missed_detection_p: float = 0.0,
     ) -> None:
         kwargs = dict(locals())
         kwargs.pop("self")
@@ -96,6 +100,8 @@ class SweepToGoalVecEnv(VectorEnv[ObsType, np.ndarray, np.ndarray], EzPickle):
         self.autoreset_mode = _autoreset_mode(autoreset_mode)
         self.config = native_config(kwargs)
         self.native = _native.VecEnv(self.config, num_envs, 0, frame_size, self.observation != "state")
+        self.reward_model = reward_model(self.config, reward, encoder, missed_detection_p)
+        self.native.set_reward_model(self.reward_model)
         self.native_spec = self.native.spec
         self.num_envs = num_envs
         self.render_mode = render_mode
@@ -160,6 +166,9 @@ class SweepToGoalVecEnv(VectorEnv[ObsType, np.ndarray, np.ndarray], EzPickle):
             "is_success": success,
             "_is_success": self._every_env,
         }
+        if self.reward_model is not None:
+            info["env_reward"] = self.native.last_env_rewards
+            info["_env_reward"] = self._every_env
         if same_step and truncated.any():
             assert fin_s is not None
             final_obs = np.full(self.num_envs, None, dtype=object)

@@ -49,6 +49,9 @@ pub struct EvalArgs {
     /// Seed of the random rollouts.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Include every frame's reward (and eval_score when annotated) in `per_video`.
+    #[arg(long)]
+    per_frame: bool,
     /// Print only the JSON object (the default output is the same object; kept for scripts).
     #[arg(long)]
     json: bool,
@@ -135,6 +138,11 @@ pub fn run(args: &EvalArgs) -> Result<String, String> {
             "last_reward": rewards[rewards.len() - 1],
             "final_eval_score": v.eval_scores.as_ref().and_then(|s| s.last()),
         }));
+        if args.per_frame {
+            let last = per_video.len() - 1;
+            per_video[last]["rewards"] = rewards.clone().into();
+            per_video[last]["eval_scores"] = v.eval_scores.clone().into();
+        }
         aligned.push(emb.into_iter().step_by(3).collect::<Vec<_>>());
     }
     let embed_s = t1.elapsed().as_secs_f64();
