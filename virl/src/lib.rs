@@ -16,6 +16,7 @@
 //! | `L = L_tcc + lambda_rec L_rec` | [`VirlModel`], [`TccLoss`], [`Decoder`] |
 //! | config + parameters on disk | [`Checkpoint`] |
 //! | embeddings -> rewards | [`GoalReward`] |
+//! | flat-colour frame -> boxes (no annotations) | [`PixelDetector`], [`TrackingDetector`] |
 //!
 //! ```
 //! use candle_core::Device;
@@ -53,6 +54,7 @@ mod conv2d;
 mod decoder;
 #[cfg(feature = "envs")]
 pub mod demo_dataset;
+mod detector;
 mod encoder;
 mod error;
 mod frozen_batch_norm;
@@ -74,6 +76,10 @@ pub use config::{
 };
 pub use conv2d::Conv2d;
 pub use decoder::Decoder;
+pub use detector::{
+    ColourPair, Connectivity, DetectionFailure, FrameStatus, PixelDetector, PixelDetectorConfig, Rgb, TrackedBoxes,
+    TrackingDetector, TrackingStats,
+};
 pub use encoder::VirlEncoder;
 pub use error::{Result, VirlError};
 pub use frozen_batch_norm::FrozenBatchNorm2d;
