@@ -16,6 +16,7 @@
 //! | `L = L_tcc + lambda_rec L_rec` | [`VirlModel`], [`TccLoss`], [`Decoder`] |
 //! | config + parameters on disk | [`Checkpoint`] |
 //! | embeddings -> rewards | [`GoalReward`] |
+//! | flat-colour frame -> boxes (no annotations) | [`PixelDetector`], [`TrackingDetector`] |
 //!
 //! ```
 //! use candle_core::Device;
@@ -56,6 +57,7 @@ mod conv2d;
 mod decoder;
 #[cfg(feature = "envs")]
 pub mod demo_dataset;
+mod detector;
 mod encoder;
 #[cfg(feature = "envs")]
 mod env_reward;
@@ -85,6 +87,10 @@ pub use config::{
 };
 pub use conv2d::Conv2d;
 pub use decoder::Decoder;
+pub use detector::{
+    ColourPair, Connectivity, DetectionFailure, FrameStatus, PixelDetector, PixelDetectorConfig, Rgb, TrackedBoxes,
+    TrackingDetector, TrackingStats,
+};
 pub use encoder::VirlEncoder;
 #[cfg(feature = "envs")]
 pub use env_reward::{object_box, EnvReward};
