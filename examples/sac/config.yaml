@@ -1,0 +1,77 @@
+# SAC on VIRL Sweep-to-Goal. `base` holds every key; a preset overrides some of them; the CLI
+# overrides both (`--total-steps`, ..., or `--set key.sub=value` for any key).
+base:
+  seed: 0
+  threads: 1                 # torch.set_num_threads
+  env:
+    id: VIRL-SweepToGoal-1debris
+    embodiment: gripper
+    reward: env              # env: the env's own (dense) reward; virl: the learned reward
+    encoder: null            # with reward virl: builtin:<embodiment> or a checkpoint path
+    frame_stack: 3           # XIRL stacks 3 state vectors
+    kwargs: {}               # any other gym.make_vec keyword (layout, variant, ...)
+  collector:
+    total_steps: 500000
+    init_random_steps: 5000  # uniform random actions before learning starts
+    num_envs: 1              # native vector env, stepped together
+    steps_per_batch: 1       # env steps per env between update rounds
+  replay_buffer:
+    size: 1000000
+  network:
+    hidden_sizes: [1024, 1024]
+    activation: relu
+    log_std_min: -5.0
+    log_std_max: 2.0
+  optim:
+    batch_size: 1024
+    utd_ratio: 1.0           # gradient updates per env step
+    lr_actor: 1.0e-4
+    lr_critic: 1.0e-4
+    lr_alpha: 1.0e-4
+    adam_eps: 1.0e-8
+    gamma: 0.99
+    tau: 0.005
+    target_update_period: 2  # soft target update every this many updates
+    alpha_init: 0.1          # learned; target entropy -|A|
+    loss_function: l2
+    deactivate_vmap: false   # SACLoss: loop over the twin critics instead of torch.vmap
+  eval:
+    every: 5000              # env steps
+    episodes: 50             # deterministic (policy mean), one batched rollout
+    seed_offset: 1000000     # eval layouts: seeds seed + offset + i, the same at every eval
+    threshold: 0.8           # results.json reports the first eval reaching it
+  checkpoint:
+    every: 25000             # env steps; atomic write of OUT/checkpoint.pt
+    replay_buffer: true      # include the replay buffer (resume continues with it)
+  logger:
+    tensorboard: true        # if the tensorboard package is installed
+    progress: true           # tqdm if installed, else a line every 10%
+
+presets:
+  # XIRL's SAC for X-MAGICAL (google-research/xirl, configs/rl): gripper 500k steps.
+  paper: {}
+
+  # Sized for 2 CPU cores: small MLPs, small batches, several envs per step.
+  cpu:
+    collector:
+      total_steps: 60000
+      init_random_steps: 2000
+      num_envs: 4
+      steps_per_batch: 4
+    replay_buffer:
+      size: 100000
+    network:
+      hidden_sizes: [256, 256]
+    optim:
+      batch_size: 256
+      utd_ratio: 0.5
+      lr_actor: 3.0e-4
+      lr_critic: 3.0e-4
+      lr_alpha: 3.0e-4
+      tau: 0.01
+      target_update_period: 1
+    eval:
+      every: 5000
+      episodes: 50
+    checkpoint:
+      every: 10000

@@ -1,0 +1,371 @@
+"""Factories for ``train_sac.py``, in the shape of TorchRL's ``sota-implementations/sac/utils.py``.
+
+Environment (a native ``gym.make_vec`` vector env behind ``GymWrapper``, state stacked 3 frames),
+collector, replay buffer, SAC agent (``TanhNormal`` actor, twin ``ValueOperator`` critics), loss
+and target updater, optimisers, and the logging helpers (CSV, optional TensorBoard, progress bar).
+The config is a plain nested dict (``config.yaml``, read by ``train_sac.py``).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import sys
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import torch
+from tensordict.nn import InteractionType, TensorDictModule
+from torch import nn, optim
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer, Unbounded
+from torchrl.envs import (
+    CatFrames,
+    Compose,
+    DoubleToFloat,
+    EnvBase,
+    GymWrapper,
+    RewardSum,
+    StepCounter,
+    TransformedEnv,
+)
+from torchrl.envs.libs.gym import default_info_dict_reader
+from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.objectives import SACLoss, SoftUpdate
+
+import virl  # noqa: F401  (registers the VIRL-SweepToGoal-* ids)
+
+Config = dict[str, Any]
+
+# ====================================================================
+# Environment
+# -----------
+
+
+def env_kwargs(cfg: Config) -> dict[str, Any]:
+    """Keywords for ``gym.make_vec``: the embodiment, extra ``env.kwargs`` and, only for the
+    learned reward, ``reward="virl"`` and ``encoder=`` (the env's default reward otherwise)."""
+    env_cfg = cfg["env"]
+    kwargs: dict[str, Any] = {"embodiment": env_cfg["embodiment"], **(env_cfg.get("kwargs") or {})}
+    if env_cfg["reward"] == "virl":
+        kwargs["reward"] = "virl"
+        if env_cfg.get("encoder"):
+            kwargs["encoder"] = env_cfg["encoder"]
+    elif env_cfg["reward"] != "env":
+        raise ValueError(f"env.reward must be 'env' or 'virl', got {env_cfg['reward']!r}")
+    return kwargs
+
+
+def env_maker(cfg: Config, num_envs: int) -> GymWrapper:
+    """The native vector env (autoreset disabled, as TorchRL prefers) with ``eval_score`` read
+    from ``info`` into the tensordict (root and ``"next"``)."""
+    venv = gym.make_vec(cfg["env"]["id"], num_envs=num_envs, autoreset_mode="disabled", **env_kwargs(cfg))
+    env = GymWrapper(venv)
+    spec = {"eval_score": Unbounded(shape=(num_envs,), dtype=torch.float32)}
+    env.set_info_dict_reader(default_info_dict_reader(["eval_score"], spec=spec))
+    return env
+
+
+def apply_env_transforms(env: EnvBase, frame_stack: int) -> TransformedEnv:
+    """Step counter, float32, episode return and XIRL's 3-frame stack of the state vector
+    (at a reset the first state fills the stack)."""
+    transforms: list[Any] = [StepCounter(), DoubleToFloat(), RewardSum()]
+    if frame_stack > 1:
+        transforms.append(CatFrames(N=frame_stack, dim=-1, in_keys=["observation"]))
+    return TransformedEnv(env, Compose(*transforms))
+
+
+def make_environment(cfg: Config) -> tuple[TransformedEnv, TransformedEnv]:
+    """Training env (``collector.num_envs`` envs) and evaluation env (one env per evaluation
+    episode, so an evaluation is a single batched rollout)."""
+    stack = int(cfg["env"]["frame_stack"])
+    train_env = apply_env_transforms(env_maker(cfg, int(cfg["collector"]["num_envs"])), stack)
+    eval_env = apply_env_transforms(env_maker(cfg, int(cfg["eval"]["episodes"])), stack)
+    return train_env, eval_env
+
+
+def max_episode_steps(env: EnvBase) -> int:
+    """Episode length, from the native spec behind the wrappers."""
+    base = env.base_env if isinstance(env, TransformedEnv) else env
+    return int(base._env.unwrapped.max_episode_steps)  # type: ignore[union-attr]
+
+
+# ====================================================================
+# Collector and replay buffer
+# ---------------------------
+
+
+def make_collector(
+    cfg: Config, train_env: EnvBase, policy: nn.Module, total_frames: int, init_random_frames: int
+) -> Collector:
+    """Single-process collector; uniform random actions for the first ``init_random_frames``.
+    Both counts are rounded up to whole batches (TorchRL would do so anyway, with a warning)."""
+    frames_per_batch = int(cfg["collector"]["num_envs"]) * int(cfg["collector"]["steps_per_batch"])
+
+    def whole(n: int) -> int:
+        return -(-n // frames_per_batch) * frames_per_batch
+
+    return Collector(
+        train_env,
+        policy,
+        frames_per_batch=frames_per_batch,
+        total_frames=whole(total_frames),
+        init_random_frames=whole(init_random_frames),
+        device="cpu",
+        auto_register_policy_transforms=False,  # the actor is a plain MLP: no InitTracker needed
+    )
+
+
+def make_replay_buffer(cfg: Config) -> TensorDictReplayBuffer:
+    """Uniform replay over a ``LazyTensorStorage`` (no prefetch thread: determinism)."""
+    return TensorDictReplayBuffer(
+        storage=LazyTensorStorage(int(cfg["replay_buffer"]["size"])),
+        batch_size=int(cfg["optim"]["batch_size"]),
+    )
+
+
+# ====================================================================
+# Model
+# -----
+
+
+class TanhBoundedNormalParams(nn.Module):
+    """Splits a net's output into ``loc`` and ``scale``; ``log_std`` is squashed by tanh into
+    ``[log_std_min, log_std_max]`` (XIRL / pytorch_sac)."""
+
+    def __init__(self, log_std_min: float, log_std_max: float) -> None:
+        super().__init__()
+        self.log_std_min = log_std_min
+        self.log_std_max = log_std_max
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        loc, log_std = x.chunk(2, dim=-1)
+        log_std = torch.tanh(log_std)
+        log_std = self.log_std_min + 0.5 * (self.log_std_max - self.log_std_min) * (log_std + 1)
+        return loc, log_std.exp()
+
+
+def activation_class(name: str) -> type[nn.Module]:
+    classes: dict[str, type[nn.Module]] = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU}
+    if name not in classes:
+        raise ValueError(f"network.activation must be one of {sorted(classes)}, got {name!r}")
+    return classes[name]
+
+
+def make_sac_agent(cfg: Config, train_env: EnvBase) -> tuple[nn.ModuleList, ProbabilisticActor]:
+    """``TanhNormal`` actor and one critic template (``SACLoss`` makes the twin copies)."""
+    net_cfg = cfg["network"]
+    obs_dim = int(train_env.observation_spec["observation"].shape[-1])
+    action_spec = train_env.action_spec_unbatched
+    action_dim = int(action_spec.shape[-1])
+    act = activation_class(net_cfg["activation"])
+    hidden = [int(h) for h in net_cfg["hidden_sizes"]]
+
+    actor_net = nn.Sequential(
+        MLP(in_features=obs_dim, out_features=2 * action_dim, num_cells=hidden, activation_class=act),
+        TanhBoundedNormalParams(float(net_cfg["log_std_min"]), float(net_cfg["log_std_max"])),
+    )
+    actor = ProbabilisticActor(
+        module=TensorDictModule(actor_net, in_keys=["observation"], out_keys=["loc", "scale"]),
+        in_keys=["loc", "scale"],
+        spec=action_spec,
+        distribution_class=TanhNormal,
+        distribution_kwargs={
+            "low": action_spec.space.low,
+            "high": action_spec.space.high,
+            "tanh_loc": False,
+        },
+        default_interaction_type=InteractionType.RANDOM,
+        return_log_prob=False,
+    )
+    qvalue_net = MLP(in_features=obs_dim + action_dim, out_features=1, num_cells=hidden, activation_class=act)
+    qvalue = ValueOperator(module=qvalue_net, in_keys=["observation", "action"])
+    return nn.ModuleList([actor, qvalue]), actor
+
+
+# ====================================================================
+# SAC loss and optimisers
+# -----------------------
+
+
+def make_loss_module(cfg: Config, model: nn.ModuleList) -> tuple[SACLoss, SoftUpdate]:
+    """SAC (no state-value net), twin critics with target copies, learned temperature with
+    target entropy ``-|A|``; bootstraps through truncation (the env never terminates)."""
+    opt = cfg["optim"]
+    loss_module = SACLoss(
+        actor_network=model[0],
+        qvalue_network=model[1],
+        num_qvalue_nets=2,
+        loss_function=str(opt["loss_function"]),
+        alpha_init=float(opt["alpha_init"]),
+        target_entropy="auto",
+        delay_actor=False,
+        delay_qvalue=True,
+        deactivate_vmap=bool(opt.get("deactivate_vmap", False)),
+    )
+    loss_module.make_value_estimator(gamma=float(opt["gamma"]))
+    return loss_module, SoftUpdate(loss_module, tau=float(opt["tau"]))
+
+
+def make_optimizer(cfg: Config, loss_module: SACLoss) -> dict[str, optim.Adam]:
+    """One Adam each for the actor, the critics and the temperature."""
+    opt = cfg["optim"]
+    actor_params = list(loss_module.actor_network_params.flatten_keys().values())
+    critic_params = list(loss_module.qvalue_network_params.flatten_keys().values())
+    eps = float(opt["adam_eps"])
+    return {
+        "actor": optim.Adam(actor_params, lr=float(opt["lr_actor"]), eps=eps),
+        "critic": optim.Adam(critic_params, lr=float(opt["lr_critic"]), eps=eps),
+        "alpha": optim.Adam([loss_module.log_alpha], lr=float(opt["lr_alpha"]), eps=eps),
+    }
+
+
+# ====================================================================
+# Logging
+# -------
+
+CSV_FIELDS = (
+    "env_steps",
+    "updates",
+    "wall_s",
+    "eval_score_mean",
+    "eval_success_rate",
+    "eval_return_mean",
+    "train_return_mean",
+    "loss_actor",
+    "loss_qvalue",
+    "loss_alpha",
+    "alpha",
+    "entropy",
+)
+
+
+class MetricsLogger:
+    """One CSV row per evaluation (``metrics.csv``) and, if ``torch.utils.tensorboard`` imports
+    (it needs the ``tensorboard`` package), the same scalars as TensorBoard events."""
+
+    def __init__(self, out_dir: Path, tensorboard: bool, resume_steps: int | None) -> None:
+        self.path = out_dir / "metrics.csv"
+        self.rows: list[dict[str, Any]] = []
+        if resume_steps is not None and self.path.exists():
+            # Keep the rows up to the checkpoint; later ones are redone after the resume.
+            with self.path.open(newline="") as f:
+                self.rows = [r for r in csv.DictReader(f) if int(r["env_steps"]) <= resume_steps]
+        with self.path.open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=CSV_FIELDS)
+            writer.writeheader()
+            writer.writerows(self.rows)
+        self.writer = None
+        if tensorboard:
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+            except ImportError:
+                print("tensorboard is not installed: TensorBoard logging is off", file=sys.stderr)
+            else:
+                self.writer = SummaryWriter(log_dir=str(out_dir / "tensorboard"))
+
+    def log(self, row: Mapping[str, Any]) -> None:
+        row = {k: row.get(k, "") for k in CSV_FIELDS}
+        self.rows.append(row)
+        with self.path.open("a", newline="") as f:
+            csv.DictWriter(f, fieldnames=CSV_FIELDS).writerow(row)
+        log_metrics(self.writer, row, int(row["env_steps"]))
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+
+
+def log_metrics(writer: Any, metrics: Mapping[str, Any], step: int) -> None:
+    """Writes the finite numeric metrics as TensorBoard scalars (no-op without a writer)."""
+    if writer is None:
+        return
+    for name, value in metrics.items():
+        if name == "env_steps" or value == "" or value is None:
+            continue
+        value = float(value)
+        if math.isfinite(value):
+            writer.add_scalar(f"sac/{name}", value, step)
+    writer.flush()
+
+
+class Progress:
+    """``tqdm`` if it is installed, else a line to stderr every 10% of the run."""
+
+    def __init__(self, total: int, initial: int, enabled: bool) -> None:
+        self.total, self.n, self.enabled = total, initial, enabled
+        self.bar: Any = None
+        self.next_print = initial
+        self.start = time.monotonic()
+        if enabled:
+            try:
+                from tqdm import tqdm
+            except ImportError:
+                pass
+            else:
+                self.bar = tqdm(total=total, initial=initial, unit="step", dynamic_ncols=True)
+
+    def update(self, n: int, postfix: Mapping[str, Any] | None = None) -> None:
+        self.n += n
+        if not self.enabled:
+            return
+        if self.bar is not None:
+            self.bar.update(n)
+            if postfix:
+                self.bar.set_postfix(postfix, refresh=False)
+        elif self.n >= self.next_print:
+            rate = self.n / max(time.monotonic() - self.start, 1e-9)
+            extra = " ".join(f"{k}={v}" for k, v in (postfix or {}).items())
+            print(f"[{self.n}/{self.total}] {rate:.0f} steps/s {extra}", file=sys.stderr, flush=True)
+            self.next_print = self.n + max(self.total // 10, 1)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def save_plot(rows: list[dict[str, Any]], path: Path, title: str) -> bool:
+    """eval_score (and success rate) against env steps as a PNG; False without matplotlib."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return False
+    steps = [int(r["env_steps"]) for r in rows]
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.plot(steps, [float(r["eval_score_mean"]) for r in rows], marker="o", label="mean eval_score")
+    ax.plot(steps, [float(r["eval_success_rate"]) for r in rows], ls="--", label="success rate")
+    ax.set(xlabel="env steps", ylabel="eval_score", ylim=(-0.02, 1.02), title=title)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right")
+    fig.tight_layout()
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    os.replace(tmp, path)
+    return True
+
+
+__all__ = [
+    "CSV_FIELDS",
+    "MetricsLogger",
+    "Progress",
+    "apply_env_transforms",
+    "env_kwargs",
+    "env_maker",
+    "log_metrics",
+    "make_collector",
+    "make_environment",
+    "make_loss_module",
+    "make_optimizer",
+    "make_replay_buffer",
+    "make_sac_agent",
+    "max_episode_steps",
+    "save_plot",
+]

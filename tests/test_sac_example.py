@@ -1,0 +1,79 @@
+"""Tiny-budget smoke test of ``examples/sac/train_sac.py``: a run writes its logs, results and
+checkpoint, ``--resume`` continues it, and the same seed gives the same numbers."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("torchrl")
+pytest.importorskip("yaml")
+
+SCRIPT = Path(__file__).resolve().parents[1] / "examples" / "sac" / "train_sac.py"
+# 2 envs x 4 steps per batch; learning starts at 96 steps, one eval at 192.
+TINY = [
+    "--preset", "cpu",
+    "--env-id", "VIRL-SweepToGoal-1debris",
+    "--embodiment", "gripper",
+    "--seed", "0",
+    "--num-envs", "2",
+    "--set", "collector.steps_per_batch=4",
+    "--init-random-steps", "96",
+    "--eval-every", "192",
+    "--eval-episodes", "3",
+    "--checkpoint-every", "96",
+    "--hidden", "32,32",
+    "--batch-size", "32",
+    "--no-progress",
+]  # fmt: skip
+
+
+def train(out: Path, total_steps: int, *extra: str) -> dict:
+    cmd = [sys.executable, str(SCRIPT), *TINY, "--total-steps", str(total_steps), "--out", str(out), *extra]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=False)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return json.loads((out / "results.json").read_text())
+
+
+def rows(out: Path) -> list[dict[str, str]]:
+    with (out / "metrics.csv").open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_sac_smoke_resume_and_seed(tmp_path: Path) -> None:
+    a = tmp_path / "a"
+    res = train(a, 192)
+    for name in ("metrics.csv", "results.json", "checkpoint.pt", "config.yaml"):
+        assert (a / name).is_file(), name
+    assert res["env_steps"] == 192 and res["updates"] > 0
+    assert 0.0 <= res["final_eval_score"] <= 1.0
+    first = rows(a)
+    assert [int(r["env_steps"]) for r in first] == [192]
+    assert first[0]["loss_qvalue"] != ""
+
+    # Without --resume an existing run is refused; with it, the run goes on from its checkpoint.
+    refused = subprocess.run(
+        [sys.executable, str(SCRIPT), *TINY, "--total-steps", "384", "--out", str(a)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert refused.returncode != 0 and "--resume" in refused.stderr
+    res = train(a, 384, "--resume")
+    assert res["env_steps"] == 384
+    assert [int(r["env_steps"]) for r in rows(a)] == [192, 384]
+    assert rows(a)[0] == first[0]
+
+    # Same seed, same numbers (1 thread, CPU).
+    b = tmp_path / "b"
+    train(b, 192)
+    drop = ("wall_s",)
+    assert [{k: v for k, v in r.items() if k not in drop} for r in rows(b)] == [
+        {k: v for k, v in r.items() if k not in drop} for r in first
+    ]
