@@ -33,8 +33,8 @@ fi
 "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check -r requirements-test.txt
 
 echo "== python: lint and format (ruff)"
-"$VENV/bin/ruff" check bindings/python tests benchmarks
-"$VENV/bin/ruff" format --check bindings/python tests benchmarks
+"$VENV/bin/ruff" check bindings/python tests benchmarks examples
+"$VENV/bin/ruff" format --check bindings/python tests benchmarks examples examples
 
 echo "== python: build and install the wheel (release)"
 WHEELS="$(mktemp -d)"
