@@ -51,23 +51,24 @@ presets:
   # XIRL's SAC for X-MAGICAL (google-research/xirl, configs/rl): gripper 500k steps.
   paper: {}
 
-  # Sized for 2 CPU cores: small MLPs, small batches, several envs per step.
+  # Sized for 2 CPU cores: small MLPs, small batches, half an update per env step, a higher lr.
+  # Gripper, 1 debris, env reward: eval_score 0.88 at 20k steps, 1.0 at 25k (examples/sac/README.md).
   cpu:
     collector:
-      total_steps: 60000
+      total_steps: 30000
       init_random_steps: 2000
       num_envs: 4
       steps_per_batch: 4
     replay_buffer:
       size: 100000
     network:
-      hidden_sizes: [256, 256]
+      hidden_sizes: [128, 128]
     optim:
-      batch_size: 256
+      batch_size: 128
       utd_ratio: 0.5
-      lr_actor: 3.0e-4
-      lr_critic: 3.0e-4
-      lr_alpha: 3.0e-4
+      lr_actor: 1.0e-3
+      lr_critic: 1.0e-3
+      lr_alpha: 1.0e-3
       tau: 0.01
       target_update_period: 1
     eval:

@@ -297,7 +297,7 @@ class Progress:
     """``tqdm`` if it is installed, else a line to stderr every 10% of the run."""
 
     def __init__(self, total: int, initial: int, enabled: bool) -> None:
-        self.total, self.n, self.enabled = total, initial, enabled
+        self.total, self.n, self.initial, self.enabled = total, initial, initial, enabled
         self.bar: Any = None
         self.next_print = initial
         self.start = time.monotonic()
@@ -318,7 +318,7 @@ class Progress:
             if postfix:
                 self.bar.set_postfix(postfix, refresh=False)
         elif self.n >= self.next_print:
-            rate = self.n / max(time.monotonic() - self.start, 1e-9)
+            rate = (self.n - self.initial) / max(time.monotonic() - self.start, 1e-9)
             extra = " ".join(f"{k}={v}" for k, v in (postfix or {}).items())
             print(f"[{self.n}/{self.total}] {rate:.0f} steps/s {extra}", file=sys.stderr, flush=True)
             self.next_print = self.n + max(self.total // 10, 1)
