@@ -22,25 +22,14 @@ RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps --locked
 
 # ---------------------------------------------------------------------------------------------
 # Python: the `virl` wheel (bindings/) against the pinned test dependencies.
-PYTHON="${PYTHON:-python3}"
-ROOT="$(pwd)"
-VENV="$ROOT/.venv"
-
-echo "== python: venv and pinned test dependencies"
-if [ ! -x "$VENV/bin/python" ]; then
-    "$PYTHON" -m venv "$VENV"
-fi
-"$VENV/bin/python" -m pip install --quiet --disable-pip-version-check -r requirements-test.txt
+# shellcheck source=scripts/python_env.sh
+source scripts/python_env.sh
 
 echo "== python: lint and format (ruff)"
 "$VENV/bin/ruff" check bindings/python tests benchmarks examples
-"$VENV/bin/ruff" format --check bindings/python tests benchmarks examples examples
+"$VENV/bin/ruff" format --check bindings/python tests benchmarks examples
 
-echo "== python: build and install the wheel (release)"
-WHEELS="$(mktemp -d)"
-"$VENV/bin/maturin" build --release --locked --quiet --out "$WHEELS" --interpreter "$VENV/bin/python"
-"$VENV/bin/python" -m pip install --quiet --disable-pip-version-check --force-reinstall --no-deps "$WHEELS"/virl-*.whl
-rm -rf "$WHEELS"
+build_wheel
 
 echo "== python: stubs (stubtest) and types (mypy)"
 # Run from outside the repo so the installed wheel, not bindings/python, is what gets imported.

@@ -1,28 +1,59 @@
 #!/usr/bin/env bash
-# The main job as it stands: build in release, write a small demonstration dataset, show every
-# embodiment's scripted expert sweeping debris (GIFs + contact sheets), and print the measured
-# environment throughput and expert success rates as JSON lines. Output goes to
-# ${OUT:-out/quickstart}; re-running resumes the dataset.
+# The quick pipeline, on the built-in defaults (README "The two commands"):
+#   1. scripted-expert demonstrations of all four embodiments (1-3 debris, 64 px);
+#   2. the learned reward: the built-in encoder that never saw the gripper, checked on the new
+#      gripper 3-debris demos (or, with PRETRAIN_STEPS=N, a small encoder pretrained here for N
+#      steps on the other three embodiments' 1-2 debris demos);
+#   3. SAC (TorchRL) on the gripper with 3 debris and the VIRL reward, a short budget, next to a
+#      random policy: a results table and a plot of eval score against environment steps.
+# Output goes to ${OUT:-out/quickstart}. Knobs: SAC_STEPS (default 10000), SEED (0), PRETRAIN_STEPS.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT="${OUT:-out/quickstart}"
+SAC_STEPS="${SAC_STEPS:-10000}"
+SEED="${SEED:-0}"
+PRETRAIN_STEPS="${PRETRAIN_STEPS:-0}"
+EMBODIMENT=gripper
 mkdir -p "$OUT"
 
+echo "== build (release)"
 cargo build --release --locked -p virl-envs --examples
 cargo build --release --locked -p virl --bin virl
+VIRL=./target/release/virl
 
-echo "== a small cross-embodiment demonstration dataset (XIRL layout) in $OUT/demos"
-./target/release/virl demos --embodiment gripper,shortstick,mediumstick,longstick --debris 1,2,3 \
-    --variant demo --episodes 5 --valid-fraction 0.2 --size 112 --seed 0 --out "$OUT/demos"
+echo "== 1. demonstrations (XIRL layout) in $OUT/demos"
+$VIRL demos --embodiment gripper,shortstick,mediumstick,longstick --debris 1,2,3 \
+    --variant demo --episodes 10 --valid-fraction 0.2 --size 64 --seed "$SEED" --out "$OUT/demos"
+./target/release/examples/episode_gif --out "$OUT/gifs" --debris 3 --size 192 --policy expert --seed 7 > /dev/null
 
-echo "== expert demonstrations, 3 debris (GIFs and contact sheets in $OUT)"
-./target/release/examples/episode_gif --out "$OUT" --debris 3 --size 192 --policy expert --seed 7
+ENCODER="builtin:$EMBODIMENT"
+if [ "$PRETRAIN_STEPS" -gt 0 ]; then
+    echo "== 2. pretrain a small encoder for $PRETRAIN_STEPS steps (holding out the $EMBODIMENT)"
+    $VIRL pretrain --data "$OUT/demos" --holdout "$EMBODIMENT" --debris 1,2 --preset small \
+        --steps "$PRETRAIN_STEPS" --out "$OUT/encoder"
+    ENCODER="$OUT/encoder"
+fi
+echo "== 2. the learned reward ($ENCODER) on the held-out $EMBODIMENT's 3-debris demos"
+$VIRL eval-reward --encoder "$ENCODER" --data "$OUT/demos" --embodiments "$EMBODIMENT" --debris 3 --json \
+    > "$OUT/reward_eval.json"
+python3 -c "
+import json; d = json.load(open('$OUT/reward_eval.json'))
+print(f\"   {d['videos']} videos: Spearman(reward, time) {d['spearman_reward_time']:.3f}, \"
+      f\"last frame above first {d['last_above_first']:.0%}, alignment Kendall tau {d['kendall_tau']:.3f}, \"
+      f\"{d['reward_frames_per_s']:.0f} frames/s\")"
 
-echo "== environment throughput (steps/s, one core; gripper, 3 debris)"
-for render in none 112; do
-    ./target/release/examples/throughput --embodiment gripper --debris 3 --render "$render" --steps 20000 --envs 1
-done
+# shellcheck source=scripts/python_env.sh
+source scripts/python_env.sh
+build_wheel
 
-echo "== expert success over 50 randomised layouts per case"
-./target/release/examples/expert_success --episodes 50 --debris 1,2,3
-echo "done: look at $OUT/*.gif"
+echo "== 3. SAC with the VIRL reward: $EMBODIMENT, 3 debris, $SAC_STEPS env steps (seed $SEED)"
+rm -rf "$OUT/sac-virl"
+"$VENV/bin/python" examples/sac/train_sac.py --preset cpu --env-id VIRL-SweepToGoal-3debris \
+    --embodiment "$EMBODIMENT" --reward virl --encoder "$ENCODER" --seed "$SEED" \
+    --total-steps "$SAC_STEPS" --eval-every $((SAC_STEPS / 4)) --out "$OUT/sac-virl"
+"$VENV/bin/python" examples/sac/random_baseline.py --env-id VIRL-SweepToGoal-3debris \
+    --embodiment "$EMBODIMENT" --episodes 50 --seed "$SEED" --out "$OUT/random.json" > /dev/null
+"$VENV/bin/python" examples/sac/plot_runs.py --run "SAC + VIRL reward=$OUT/sac-virl" \
+    --random "$OUT/random.json" --out "$OUT/eval_score.png" \
+    --title "SAC, $EMBODIMENT, 3 debris, reward from $ENCODER"
+echo "done: $OUT/eval_score.png, $OUT/sac-virl/metrics.csv, $OUT/gifs/*.gif"

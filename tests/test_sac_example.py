@@ -77,3 +77,29 @@ def test_sac_smoke_resume_and_seed(tmp_path: Path) -> None:
     assert [{k: v for k, v in r.items() if k not in drop} for r in rows(b)] == [
         {k: v for k, v in r.items() if k not in drop} for r in first
     ]
+
+
+def test_learned_reward_run_random_baseline_and_plot(tmp_path: Path) -> None:
+    # The learned reward reaches SAC (results record it); the eval env keeps the env's reward.
+    out = tmp_path / "virl"
+    res = train(out, 96, "--reward", "virl", "--encoder", "builtin:gripper", "--eval-every", "96")
+    assert res["reward"] == "virl" and res["env_steps"] == 96
+    assert 0.0 <= res["final_eval_score"] <= 1.0
+    here = SCRIPT.parent
+    rnd = tmp_path / "random.json"
+    proc = subprocess.run(
+        [sys.executable, str(here / "random_baseline.py"), "--env-id", "VIRL-SweepToGoal-1debris",
+         "--episodes", "4", "--out", str(rnd)],
+        capture_output=True, text=True, timeout=120, check=False,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert 0.0 <= json.loads(rnd.read_text())["eval_score_mean"] <= 1.0
+    png = tmp_path / "curve.png"
+    proc = subprocess.run(
+        [sys.executable, str(here / "plot_runs.py"), "--run", f"virl={out}", "--random", str(rnd), "--out", str(png)],
+        capture_output=True, text=True, timeout=120, check=False,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "| virl | 1 | 96 |" in proc.stdout
+    pytest.importorskip("matplotlib")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

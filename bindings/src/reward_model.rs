@@ -44,7 +44,7 @@ fn read_boxes(d: &Bound<'_, PyAny>, k: usize) -> VirlResult<Vec<ObjectBox>> {
     let xyxy = d.get_item("bbox_xyxy_px").map_err(|_| err("needs \"bbox_xyxy_px\" of shape (m, 4)".into()))?;
     let arr: numpy::PyReadonlyArray2<'_, f32> = xyxy
         .call_method1("astype", ("float32",))
-        .and_then(|a| a.extract().map_err(PyErr::from))
+        .and_then(|a| a.extract())
         .map_err(|_| err("bbox_xyxy_px must be an (m, 4) float array".into()))?;
     if arr.shape() != [classes.len(), 4] {
         return Err(err(format!("bbox_xyxy_px has shape {:?}, expected ({}, 4)", arr.shape(), classes.len())));
@@ -118,7 +118,7 @@ impl PyRewardModel {
             let mut guard = lock(inner)?;
             Ok(guard.model_mut().embed(data, shape[1], shape[2], &b)?)
         })?;
-        Ok(PyArray2::from_vec2(py, &e).map_err(|e| VirlErr::input(e.to_string()))?)
+        PyArray2::from_vec2(py, &e).map_err(|e| VirlErr::input(e.to_string()))
     }
 
     /// What was loaded (the folder or `builtin:NAME`).

@@ -46,24 +46,26 @@ Config = dict[str, Any]
 # -----------
 
 
-def env_kwargs(cfg: Config) -> dict[str, Any]:
+def env_kwargs(cfg: Config, learned_reward: bool = True) -> dict[str, Any]:
     """Keywords for ``gym.make_vec``: the embodiment, extra ``env.kwargs`` and, only for the
-    learned reward, ``reward="virl"`` and ``encoder=`` (the env's default reward otherwise)."""
+    learned reward (and ``learned_reward``), ``reward="virl"`` and ``encoder=`` (the env's default
+    reward otherwise)."""
     env_cfg = cfg["env"]
     kwargs: dict[str, Any] = {"embodiment": env_cfg["embodiment"], **(env_cfg.get("kwargs") or {})}
-    if env_cfg["reward"] == "virl":
+    if env_cfg["reward"] not in ("env", "virl"):
+        raise ValueError(f"env.reward must be 'env' or 'virl', got {env_cfg['reward']!r}")
+    if env_cfg["reward"] == "virl" and learned_reward:
         kwargs["reward"] = "virl"
         if env_cfg.get("encoder"):
             kwargs["encoder"] = env_cfg["encoder"]
-    elif env_cfg["reward"] != "env":
-        raise ValueError(f"env.reward must be 'env' or 'virl', got {env_cfg['reward']!r}")
     return kwargs
 
 
-def env_maker(cfg: Config, num_envs: int) -> GymWrapper:
+def env_maker(cfg: Config, num_envs: int, learned_reward: bool = True) -> GymWrapper:
     """The native vector env (autoreset disabled, as TorchRL prefers) with ``eval_score`` read
     from ``info`` into the tensordict (root and ``"next"``)."""
-    venv = gym.make_vec(cfg["env"]["id"], num_envs=num_envs, autoreset_mode="disabled", **env_kwargs(cfg))
+    kwargs = env_kwargs(cfg, learned_reward)
+    venv = gym.make_vec(cfg["env"]["id"], num_envs=num_envs, autoreset_mode="disabled", **kwargs)
     env = GymWrapper(venv)
     spec = {"eval_score": Unbounded(shape=(num_envs,), dtype=torch.float32)}
     env.set_info_dict_reader(default_info_dict_reader(["eval_score"], spec=spec))
@@ -81,10 +83,11 @@ def apply_env_transforms(env: EnvBase, frame_stack: int) -> TransformedEnv:
 
 def make_environment(cfg: Config) -> tuple[TransformedEnv, TransformedEnv]:
     """Training env (``collector.num_envs`` envs) and evaluation env (one env per evaluation
-    episode, so an evaluation is a single batched rollout)."""
+    episode, so an evaluation is a single batched rollout). Evaluation reports ``eval_score`` and
+    uses the env's own reward for its returns, so it never pays for the learned reward."""
     stack = int(cfg["env"]["frame_stack"])
     train_env = apply_env_transforms(env_maker(cfg, int(cfg["collector"]["num_envs"])), stack)
-    eval_env = apply_env_transforms(env_maker(cfg, int(cfg["eval"]["episodes"])), stack)
+    eval_env = apply_env_transforms(env_maker(cfg, int(cfg["eval"]["episodes"]), learned_reward=False), stack)
     return train_env, eval_env
 
 

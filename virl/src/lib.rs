@@ -105,7 +105,7 @@ pub use pretrain::{sample_frame_indices, PretrainOptions, Pretrainer, StepLog};
 pub use pretrain_batch::PretrainBatch;
 pub use resnet::ResNet;
 pub use reward::{GoalReward, RewardForm};
-pub use reward_model::RewardModel;
+pub use reward_model::{RewardModel, TrainedOn};
 pub use tcc::TccLoss;
 pub use transformer_conv::{TransformerConv, TransformerConvConfig};
 pub use video_set::TrainVideo;

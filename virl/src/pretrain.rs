@@ -38,7 +38,7 @@ use crate::graphify::{FrameGraph, Graphify};
 use crate::model::VirlModel;
 use crate::pretrain_batch::PretrainBatch;
 use crate::reward::{GoalReward, RewardForm};
-use crate::reward_model::RewardModel;
+use crate::reward_model::{RewardModel, TrainedOn};
 use crate::stats::alignment_kendall_tau;
 use crate::video_set::TrainVideo;
 
@@ -367,12 +367,24 @@ impl Pretrainer {
 
     /// Trains until `opts.steps`, evaluating and saving on schedule, calling `progress` after
     /// every step; then fits the reward on `train`'s first and last frames and writes the encoder
-    /// folder. Returns the reward model.
+    /// folder (with `trained_on`, when given, in its `reward.json`). Returns the reward model.
     pub fn run(
         &mut self,
         train: &[TrainVideo],
         valid: &[TrainVideo],
         opts: &PretrainOptions,
+        progress: &mut dyn FnMut(&StepLog),
+    ) -> Result<RewardModel> {
+        self.run_recording(train, valid, opts, None, progress)
+    }
+
+    /// [`Pretrainer::run`], recording where the encoder comes from.
+    pub fn run_recording(
+        &mut self,
+        train: &[TrainVideo],
+        valid: &[TrainVideo],
+        opts: &PretrainOptions,
+        trained_on: Option<TrainedOn>,
         progress: &mut dyn FnMut(&StepLog),
     ) -> Result<RewardModel> {
         while self.step < opts.steps {
@@ -396,6 +408,7 @@ impl Pretrainer {
         if train.iter().all(|v| Some(v.source_size_px) == source) {
             model.source_frame_px = source;
         }
+        model.trained_on = trained_on;
         model.save(&self.out)?;
         Ok(model)
     }

@@ -33,8 +33,27 @@ struct RewardFile {
     /// Side of the frames the goal was fitted on, as stored (before resizing to the encoder).
     #[serde(default)]
     source_frame_px: Option<usize>,
+    /// What the encoder was trained on (embodiments, debris, steps, data).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    trained_on: Option<TrainedOn>,
     #[serde(flatten)]
     reward: GoalReward,
+}
+
+/// Where an encoder comes from, recorded in `reward.json` by `virl pretrain`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainedOn {
+    /// Embodiment folders of the training videos.
+    pub embodiments: Vec<String>,
+    /// Debris counts of the training videos (empty: all in the data).
+    pub debris: Vec<usize>,
+    /// Training videos.
+    pub videos: usize,
+    /// Optimiser steps.
+    pub steps: usize,
+    /// The dataset folder.
+    pub data: String,
 }
 
 /// A loaded encoder and its goal: frames in, rewards out.
@@ -45,6 +64,8 @@ pub struct RewardModel {
     pub reward: GoalReward,
     /// Side of the frames the goal was fitted on, before resizing (None: the encoder's input).
     pub source_frame_px: Option<usize>,
+    /// What it was trained on, when known.
+    pub trained_on: Option<TrainedOn>,
     graphify: Graphify,
     device: Device,
 }
@@ -76,7 +97,15 @@ impl RewardModel {
         }
         let model = checkpoint.model()?;
         let device = Device::Cpu;
-        Ok(Self { checkpoint, model, reward, source_frame_px: None, graphify: Graphify::new(0.0, 0)?, device })
+        Ok(Self {
+            checkpoint,
+            model,
+            reward,
+            source_frame_px: None,
+            trained_on: None,
+            graphify: Graphify::new(0.0, 0)?,
+            device,
+        })
     }
 
     /// Loads `dir/encoder.safetensors` and `dir/reward.json`.
@@ -122,6 +151,7 @@ impl RewardModel {
         let mut model =
             Self::new(checkpoint, file.reward).map_err(|e| VirlError::Encoder(format!("{}: {e}", path.display())))?;
         model.source_frame_px = file.source_frame_px;
+        model.trained_on = file.trained_on;
         Ok(model)
     }
 
@@ -152,6 +182,7 @@ impl RewardModel {
         let file = RewardFile {
             format: Self::FORMAT.into(),
             source_frame_px: self.source_frame_px,
+            trained_on: self.trained_on.clone(),
             reward: self.reward.clone(),
         };
         let json = serde_json::to_vec_pretty(&file).map_err(|e| VirlError::input(e.to_string()))?;

@@ -3,8 +3,8 @@
 //!
 //! Frames are resized to the encoder's `image_size_px` once, at load time (area averaging), and
 //! boxes scaled with them. Boxes come from `annotations.json` when the video has one; a
-//! frames-only video gets them from the [`TrackingDetector`](crate::TrackingDetector) when the
-//! detector is available, else loading fails with a clear error.
+//! frames-only video gets them from the [`TrackingDetector`](crate::TrackingDetector) (X-MAGICAL
+//! colours; the previous frame's boxes where detection fails).
 
 use crate::error::{Result, VirlError};
 use crate::object_box::ObjectBox;
@@ -134,9 +134,24 @@ mod loader {
         ObjectBox { id: b.id, class, bbox_xyxy_px: b.bbox_xyxy_px }
     }
 
-    /// Boxes of a frames-only video from the pixel detector.
-    fn detect_boxes(name: &str, _frames: &[u8], _t: usize, _h: usize, _w: usize) -> Result<Vec<Vec<ObjectBox>>> {
-        Err(VirlError::Dataset(format!("{name}: no annotations.json (DETECTOR-PENDING)")))
+    /// Boxes of a frames-only video from the pixel detector, falling back to the previous
+    /// frame's boxes where detection fails (paper A.7).
+    fn detect_boxes(name: &str, frames: &[u8], _t: usize, h: usize, w: usize) -> Result<Vec<Vec<ObjectBox>>> {
+        let tracked = crate::TrackingDetector::default().detect_video(frames, h, w)?;
+        tracked
+            .into_iter()
+            .enumerate()
+            .map(|(k, t)| {
+                if t.boxes.is_empty() {
+                    Err(VirlError::Dataset(format!(
+                        "{name}: no annotations.json and the pixel detector finds no object in frame {k} ({:?})",
+                        t.status
+                    )))
+                } else {
+                    Ok(t.boxes)
+                }
+            })
+            .collect()
     }
 
     /// Loads the videos of `root/{split}/{embodiment}/{video}` that pass `filter`, resized to

@@ -215,6 +215,30 @@ fn the_command_line_trains_resumes_and_evaluates() {
     assert!(e.get("corr_reward_score_random").is_some());
     assert_eq!(e["random_rollout_env"], "gripper 1 debris");
 
+    // a pure-Rust rollout scored by the encoder: the expert ends with a higher reward than it
+    // starts with on this one-debris layout, and the env's return is reported beside it
+    let (ok, stdout, stderr) = virl_cmd(&[
+        "rollout",
+        "--encoder",
+        o,
+        "--embodiment",
+        "shortstick",
+        "--debris",
+        "1",
+        "--episodes",
+        "2",
+        "--policy",
+        "expert",
+    ]);
+    assert!(ok, "{stderr}");
+    let r: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+    assert_eq!(r["episodes"], 2);
+    assert_eq!(r["per_episode"].as_array().unwrap().len(), 2);
+    assert!(r["mean_final_eval_score"].as_f64().unwrap() > 0.9, "{r}");
+    assert!(r["mean_env_return"].as_f64().is_some() && r["mean_learned_return"].as_f64().is_some());
+    let (ok, _, stderr) = virl_cmd(&["rollout", "--encoder", o, "--policy", "clever"]);
+    assert!(!ok && stderr.contains("clever"), "{stderr}");
+
     // bad arguments are clear errors
     let (ok, _, stderr) = virl_cmd(&["pretrain", "--data", d, "--holdout", "robot", "--out", o]);
     assert!(!ok && stderr.contains("robot"), "{stderr}");

@@ -19,9 +19,10 @@ use virl_envs::{Embodiment, EnvConfig, SweepToGoalEnv};
 /// `virl eval-reward` flags.
 #[derive(Args, Debug)]
 pub struct EvalArgs {
-    /// Encoder folder (encoder.safetensors + reward.json), as `virl pretrain` writes.
+    /// Encoder folder (encoder.safetensors + reward.json, as `virl pretrain` writes) or
+    /// builtin:NAME (gripper, shortstick, mediumstick, longstick: the encoder that never saw it).
     #[arg(long)]
-    encoder: PathBuf,
+    encoder: String,
     /// Dataset folder.
     #[arg(long)]
     data: PathBuf,
@@ -102,7 +103,7 @@ fn random_rollouts(
 
 pub fn run(args: &EvalArgs) -> Result<String, String> {
     let t0 = Instant::now();
-    let mut model = RewardModel::load(&args.encoder).map_err(|e| e.to_string())?;
+    let mut model = RewardModel::open(&args.encoder).map_err(|e| e.to_string())?;
     let size = model.image_size_px();
     let mut videos = Vec::new();
     for split in &args.split {
@@ -154,7 +155,7 @@ pub fn run(args: &EvalArgs) -> Result<String, String> {
         .count() as f64
         / n;
     let mut out = serde_json::json!({
-        "encoder": args.encoder.display().to_string(),
+        "encoder": args.encoder,
         "data": args.data.display().to_string(),
         "videos": videos.len(),
         "frames": frames_done,

@@ -2,7 +2,8 @@
 //!
 //! - `virl demos ...` writes a demonstration dataset;
 //! - `virl pretrain ...` pretrains an encoder on one (resumable) and fits its reward;
-//! - `virl eval-reward ...` measures how well a learned reward follows task progress.
+//! - `virl eval-reward ...` measures how well a learned reward follows task progress;
+//! - `virl rollout ...` runs simulator episodes scored by a learned reward.
 //!
 //! See `virl <command> --help`.
 
@@ -15,6 +16,7 @@ use virl_envs::{Embodiment, Variant};
 
 mod eval_reward;
 mod pretrain;
+mod rollout;
 
 #[derive(Parser)]
 #[command(name = "virl", version, about = "VIRL: learn dense rewards from unlabeled videos")]
@@ -64,6 +66,9 @@ enum Command {
     /// Evaluate a learned reward on videos: alignment, reward against time, optional random
     /// rollouts. Prints one JSON object.
     EvalReward(eval_reward::EvalArgs),
+    /// Run episodes in the simulator (expert, random or still policy) scored by a learned reward
+    /// computed in Rust. Prints one JSON object.
+    Rollout(rollout::RolloutArgs),
 }
 
 fn run(cli: Cli) -> Result<String, String> {
@@ -106,6 +111,7 @@ fn run(cli: Cli) -> Result<String, String> {
         }
         Command::Pretrain(args) => pretrain::run(&args),
         Command::EvalReward(args) => eval_reward::run(&args),
+        Command::Rollout(args) => rollout::run(&args),
     }
 }
 

@@ -160,8 +160,15 @@ pub fn run(args: &PretrainArgs) -> Result<String, String> {
     let mut last_tau = None;
     let mut last_loss = f64::NAN;
     let t1 = Instant::now();
+    let trained_on = virl::TrainedOn {
+        embodiments: embodiments.clone(),
+        debris: args.debris.clone(),
+        videos: train.len(),
+        steps,
+        data: args.data.display().to_string(),
+    };
     let model = trainer
-        .run(&train, &valid, &opts, &mut |log| {
+        .run_recording(&train, &valid, &opts, Some(trained_on), &mut |log| {
             last_loss = log.loss;
             if log.valid_kendall_tau.is_some() {
                 last_tau = log.valid_kendall_tau;

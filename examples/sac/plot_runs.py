@@ -1,0 +1,106 @@
+"""Eval score against environment steps for several SAC runs, grouped by label, with the random
+policy as a line: a PNG plot and a markdown table.
+
+    python examples/sac/plot_runs.py --run "VIRL reward=runs/virl-s0,runs/virl-s1,runs/virl-s2" \\
+        --run "env reward=runs/env-s0" --random runs/random.json --out runs/eval_score.png
+
+Each run folder holds the ``results.json`` that ``train_sac.py`` writes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def load_group(spec: str) -> tuple[str, list[dict[str, Any]]]:
+    """``"label=dir1,dir2"`` -> (label, results of each dir)."""
+    if "=" not in spec:
+        raise SystemExit(f"--run {spec!r}: expected LABEL=DIR[,DIR...]")
+    label, dirs = spec.split("=", 1)
+    runs = []
+    for d in dirs.split(","):
+        path = Path(d) / "results.json"
+        if not path.is_file():
+            raise SystemExit(f"{path}: no results.json (did the run finish?)")
+        runs.append(json.loads(path.read_text()))
+    return label, runs
+
+
+def table(groups: list[tuple[str, list[dict[str, Any]]]], random: dict[str, Any] | None) -> str:
+    """Markdown: per group, seeds, env steps, final eval score mean +- std, best, wall time."""
+    rows = [
+        "| run | seeds | env steps | final eval_score (mean +- std) | best | wall min (mean) | env steps/s |",
+        "|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for label, runs in groups:
+        final = np.array([r["final_eval_score"] for r in runs])
+        best = np.array([r["best_eval_score"] for r in runs])
+        wall = np.mean([r["wall_s"] for r in runs]) / 60
+        sps = np.mean([r["env_steps_per_s"] for r in runs])
+        rows.append(
+            f"| {label} | {len(runs)} | {runs[0]['env_steps']} | {final.mean():.3f} +- {final.std():.3f} "
+            f"| {best.mean():.3f} | {wall:.1f} | {sps:.0f} |"
+        )
+    if random is not None:
+        rows.append(f"| random policy | - | - | {random['eval_score_mean']:.3f} | - | - | - |")
+    return "\n".join(rows)
+
+
+def plot(groups: list[tuple[str, list[dict[str, Any]]]], random: dict[str, Any] | None, out: Path, title: str) -> bool:
+    """Mean curve and min-max band per group; False when matplotlib is missing."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return False
+    fig, ax = plt.subplots(figsize=(7, 4.2), dpi=120)
+    for label, runs in groups:
+        steps = np.array([s for s, _ in runs[0]["curve"]])
+        n = min(len(r["curve"]) for r in runs)
+        scores = np.array([[v for _, v in r["curve"][:n]] for r in runs])
+        steps = steps[:n]
+        line = ax.plot(steps, scores.mean(0), marker="o", label=f"{label} ({len(runs)} seeds)")[0]
+        if len(runs) > 1:
+            ax.fill_between(steps, scores.min(0), scores.max(0), color=line.get_color(), alpha=0.2)
+    if random is not None:
+        ax.axhline(random["eval_score_mean"], color="grey", linestyle="--", label="random policy")
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("mean eval_score (deterministic policy)")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper left")
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.tmp.png")
+    fig.savefig(tmp)
+    tmp.replace(out)
+    plt.close(fig)
+    return True
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--run", action="append", required=True, help="LABEL=DIR[,DIR...] (repeatable)")
+    p.add_argument("--random", type=Path, help="random_baseline.py's JSON")
+    p.add_argument("--out", type=Path, required=True, help="PNG to write")
+    p.add_argument("--title", default="SAC on Sweep-to-Goal")
+    args = p.parse_args()
+    groups = [load_group(s) for s in args.run]
+    random = json.loads(args.random.read_text()) if args.random else None
+    print(table(groups, random))
+    if plot(groups, random, args.out, args.title):
+        print(f"plot: {args.out}")
+    else:
+        print("matplotlib is not installed: no plot")
+
+
+if __name__ == "__main__":
+    main()
