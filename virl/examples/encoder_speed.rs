@@ -1,0 +1,269 @@
+//! Images per second of the VIRL model on the CPU: inference (`model.embed`) on a batch of
+//! frames, and one pretraining step (forward, backward, `virl::Adam`) on the preset's batch.
+//! Prints one JSON line; `benchmarks/encoder_speed_torch.py` measures the same model in torch.
+//!
+//! ```text
+//! cargo run --release -p virl --example encoder_speed -- --preset small --frames 64 --iters 5
+//! RAYON_NUM_THREADS=1 cargo run --release -p virl --example encoder_speed -- --preset small
+//! ```
+//!
+//! Options: `--preset small|paper|tiny` (small), `--frames N` inference batch (64), `--iters K`
+//! timed iterations after one warm-up, median reported (5), `--train-iters K` (default: `--iters`),
+//! `--batch-videos B` / `--frames-per-video T` (default: the preset's pretraining batch),
+//! `--no-train` / `--no-infer`.
+//!
+//! Threads: candle's CPU backend parallelises matrix products (gemm) and a few kernels (softmax,
+//! its own conv2d) over rayon's global pool with `candle_core::utils::get_num_threads()`
+//! threads: `RAYON_NUM_THREADS` when set, else the number of physical cores (the CPU affinity
+//! mask on Linux). Elementwise ops and virl's custom ops (im2col, col2im, the stem max-pool) run
+//! on one thread. `RAYON_NUM_THREADS=1` therefore makes the whole run single-threaded.
+
+use std::time::Instant;
+
+use candle_core::{Device, Tensor};
+
+use virl::{
+    Adam, AdamParams, Checkpoint, FrameGraph, GraphBatch, Graphify, ObjectBox, ObjectClass, PretrainBatch, VirlConfig,
+};
+
+/// A grey frame with an agent pushing three debris towards a goal strip; `phase` in [0, 1].
+fn scene(size: usize, phase: f32) -> (Vec<u8>, Vec<ObjectBox>) {
+    let s = size as f32;
+    let mut frame = vec![40u8; size * size * 3];
+    let mut boxes = Vec::new();
+    let x = 0.1 * s + phase * 0.55 * s;
+    let objects = [
+        (ObjectClass::Agent, [x, 0.4 * s, x + 0.15 * s, 0.55 * s], [220, 30, 30]),
+        (ObjectClass::Debris, [x + 0.16 * s, 0.25 * s, x + 0.26 * s, 0.35 * s], [30, 200, 30]),
+        (ObjectClass::Debris, [x + 0.16 * s, 0.42 * s, x + 0.26 * s, 0.52 * s], [200, 200, 30]),
+        (ObjectClass::Debris, [x + 0.16 * s, 0.6 * s, x + 0.26 * s, 0.7 * s], [200, 30, 200]),
+        (ObjectClass::Goal, [0.8 * s, 0.0, s, s], [30, 30, 200]),
+    ];
+    for (id, (class, b, rgb)) in objects.into_iter().enumerate() {
+        for r in (b[1] as usize)..(b[3] as usize).min(size) {
+            for c in (b[0] as usize)..(b[2] as usize).min(size) {
+                frame[(r * size + c) * 3..(r * size + c) * 3 + 3].copy_from_slice(&rgb);
+            }
+        }
+        boxes.push(ObjectBox { id: id as u32, class, bbox_xyxy_px: b });
+    }
+    (frame, boxes)
+}
+
+/// Objects per synthetic frame.
+const OBJECTS: usize = 5;
+
+struct Args {
+    preset: String,
+    frames: usize,
+    iters: usize,
+    train_iters: Option<usize>,
+    batch_videos: Option<usize>,
+    frames_per_video: Option<usize>,
+    infer: bool,
+    train: bool,
+}
+
+fn parse_args() -> Result<Args, String> {
+    let mut a = Args {
+        preset: "small".into(),
+        frames: 64,
+        iters: 5,
+        train_iters: None,
+        batch_videos: None,
+        frames_per_video: None,
+        infer: true,
+        train: true,
+    };
+    let mut it = std::env::args().skip(1);
+    while let Some(flag) = it.next() {
+        let mut value = |name: &str| it.next().ok_or_else(|| format!("{name} needs a value"));
+        let mut number = |name: &str| -> Result<usize, String> {
+            let v = value(name)?;
+            v.parse::<usize>().map_err(|_| format!("{name}: not a count: {v}")).and_then(|n| {
+                if n == 0 {
+                    Err(format!("{name} must be positive"))
+                } else {
+                    Ok(n)
+                }
+            })
+        };
+        match flag.as_str() {
+            "--preset" => a.preset = value("--preset")?,
+            "--frames" => a.frames = number("--frames")?,
+            "--iters" => a.iters = number("--iters")?,
+            "--train-iters" => a.train_iters = Some(number("--train-iters")?),
+            "--batch-videos" => a.batch_videos = Some(number("--batch-videos")?),
+            "--frames-per-video" => a.frames_per_video = Some(number("--frames-per-video")?),
+            "--no-infer" => a.infer = false,
+            "--no-train" => a.train = false,
+            other => return Err(format!("unknown argument {other}")),
+        }
+    }
+    Ok(a)
+}
+
+/// Median of `samples` (upper median for an even count).
+fn median(mut samples: Vec<f64>) -> f64 {
+    samples.sort_by(f64::total_cmp);
+    samples[samples.len() / 2]
+}
+
+/// Runs `f` once to warm up, then `iters` times; the median of the timed runs' seconds.
+fn time<T>(iters: usize, mut f: impl FnMut() -> virl::Result<T>) -> virl::Result<f64> {
+    f()?;
+    let mut times = Vec::with_capacity(iters);
+    for _ in 0..iters {
+        let start = Instant::now();
+        f()?;
+        times.push(start.elapsed().as_secs_f64());
+    }
+    Ok(median(times))
+}
+
+/// Peak resident memory of this process in MiB (Linux `VmHWM`), if known.
+fn peak_rss_mib() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib / 1024.0)
+}
+
+fn round(v: f64, digits: i32) -> f64 {
+    let p = 10f64.powi(digits);
+    (v * p).round() / p
+}
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let args = parse_args()?;
+    let cfg = VirlConfig::preset(&args.preset)?;
+    let dev = Device::Cpu;
+    let size = cfg.image_size_px;
+    let ckpt = Checkpoint::init_seeded(&cfg, &dev, 0)?;
+    let model = ckpt.model()?;
+
+    // trainable parameters vs BatchNorm running statistics (torch's buffers)
+    let (mut params, mut buffers, mut encoder_params) = (0usize, 0usize, 0usize);
+    for (name, var) in ckpt.varmap.data().lock().map_err(|_| "poisoned varmap")?.iter() {
+        let n = var.elem_count();
+        if name.ends_with(".running_mean") || name.ends_with(".running_var") {
+            buffers += n;
+        } else {
+            params += n;
+            if name.starts_with("encoder.") {
+                encoder_params += n;
+            }
+        }
+    }
+
+    let mut out = serde_json::json!({
+        "impl": "candle",
+        "preset": args.preset,
+        "image_size_px": size,
+        "objects": OBJECTS,
+        "threads": candle_core::utils::get_num_threads(),
+        "rayon_num_threads_env": std::env::var("RAYON_NUM_THREADS").ok(),
+        "params": params,
+        "encoder_params": encoder_params,
+        "buffers": buffers,
+        "iters": args.iters,
+    });
+
+    let mut graphify = Graphify::new(0.0, 0)?;
+    if args.infer {
+        let n = args.frames;
+        let scenes: Vec<_> = (0..n).map(|k| scene(size, k as f32 / (n.max(2) - 1) as f32)).collect();
+        let build = |g: &mut Graphify| -> virl::Result<GraphBatch> {
+            let graphs =
+                scenes.iter().map(|(f, b)| g.frame(f, size, size, b)).collect::<virl::Result<Vec<FrameGraph>>>()?;
+            GraphBatch::new(&graphs, &dev)
+        };
+        let graphify_s = time(args.iters, || build(&mut graphify))?;
+        let batch = build(&mut graphify)?;
+        let embed_s = time(args.iters, || -> virl::Result<Tensor> {
+            let e = model.embed(&batch)?;
+            e.sum_all()?.to_scalar::<f32>()?; // the values exist
+            Ok(e)
+        })?;
+        let resnet_s = time(args.iters, || -> virl::Result<Tensor> { model.encoder().node_features(&batch) })?;
+        out["infer"] = serde_json::json!({
+            "frames": n,
+            "node_images": n * OBJECTS,
+            "embed_s": round(embed_s, 4),
+            "frames_per_s": round(n as f64 / embed_s, 1),
+            "node_images_per_s": round((n * OBJECTS) as f64 / embed_s, 1),
+            "resnet_s": round(resnet_s, 4),
+            "graphify_s": round(graphify_s, 4),
+            "graphify_frames_per_s": round(n as f64 / graphify_s, 1),
+        });
+    }
+
+    if args.train {
+        let b = args.batch_videos.unwrap_or(cfg.pretrain.batch_videos);
+        let t = args.frames_per_video.unwrap_or(cfg.pretrain.frames_per_video);
+        let iters = args.train_iters.unwrap_or(args.iters);
+        // video v has 60 + 10 v frames; t frames spread evenly over it, as pretrain_step does
+        let lens: Vec<usize> = (0..b).map(|v| 60 + 10 * v).collect();
+        let steps: Vec<Vec<usize>> = lens
+            .iter()
+            .map(|&len| (0..t).map(|k| (k * (len - 1) / t.saturating_sub(1).max(1)).min(len - 1)).collect())
+            .collect();
+        let build = |g: &mut Graphify| -> virl::Result<PretrainBatch> {
+            let mut frames = Vec::with_capacity(b);
+            for (v, idx) in steps.iter().enumerate() {
+                let video = idx
+                    .iter()
+                    .map(|&k| {
+                        let (f, bx) = scene(size, k as f32 / (lens[v] - 1) as f32);
+                        g.frame(&f, size, size, &bx)
+                    })
+                    .collect::<virl::Result<Vec<FrameGraph>>>()?;
+                frames.push(video);
+            }
+            PretrainBatch::new(&frames, &steps, &lens, &dev)
+        };
+        let start = Instant::now();
+        let batch = build(&mut graphify)?;
+        let graphify_s = start.elapsed().as_secs_f64();
+        let p = &cfg.pretrain;
+        let mut opt = Adam::new(&ckpt.varmap, AdamParams::new(p.learning_rate, p.weight_decay))?;
+        let (mut fwd, mut bwd, mut upd, mut total) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let mut last_loss = f32::NAN;
+        for i in 0..=iters {
+            let t0 = Instant::now();
+            let loss = model.pretrain_loss(&batch)?;
+            let t1 = Instant::now();
+            let grads = loss.total.backward()?;
+            let t2 = Instant::now();
+            opt.step(&grads)?;
+            last_loss = loss.total.to_scalar::<f32>()?;
+            let t3 = Instant::now();
+            if i > 0 {
+                fwd.push((t1 - t0).as_secs_f64());
+                bwd.push((t2 - t1).as_secs_f64());
+                upd.push((t3 - t2).as_secs_f64());
+                total.push((t3 - t0).as_secs_f64());
+            }
+        }
+        let step_s = median(total);
+        let frames = b * t;
+        out["train"] = serde_json::json!({
+            "batch_videos": b,
+            "frames_per_video": t,
+            "frames": frames,
+            "node_images": frames * OBJECTS,
+            "iters": iters,
+            "step_s": round(step_s, 4),
+            "frames_per_s": round(frames as f64 / step_s, 2),
+            "node_images_per_s": round((frames * OBJECTS) as f64 / step_s, 1),
+            "forward_s": round(median(fwd), 4),
+            "backward_s": round(median(bwd), 4),
+            "optimizer_s": round(median(upd), 4),
+            "graphify_s": round(graphify_s, 4),
+            "loss": last_loss,
+        });
+    }
+    out["peak_rss_mib"] = serde_json::json!(peak_rss_mib().map(|m| round(m, 0)));
+    println!("{out}");
+    Ok(())
+}
