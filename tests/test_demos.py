@@ -51,7 +51,10 @@ def test_generate_writes_the_layout_and_videos_replay_in_the_env(tmp_path: Path)
     # independent of the writer: replay the recorded actions in a gymnasium env
     cfg = ann["env_config"]
     env = gym.make(
-        "VIRL-SweepToGoal-1debris", embodiment=cfg["embodiment"], observation="pixels", frame_size=32,
+        "VIRL-SweepToGoal-1debris",
+        embodiment=cfg["embodiment"],
+        observation="pixels",
+        frame_size=32,
         max_episode_steps=cfg["max_episode_steps"],
     )
     obs, _ = env.reset(seed=ann["env_seed"])
@@ -69,7 +72,7 @@ def test_rerun_resumes_and_a_different_spec_is_refused(tmp_path: Path) -> None:
     again = _generate(tmp_path)
     assert json.dumps(first, sort_keys=True) == json.dumps(again, sort_keys=True)
     assert victim.is_dir(), "the missing video is made again"
-    with pytest.raises(virl.InputError, match="different|another"):
+    with pytest.raises(virl.InputError, match=r"different|another"):
         _generate(tmp_path, seed=5)
 
 

@@ -95,10 +95,8 @@ def test_learned_reward_run_random_baseline_and_plot(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert 0.0 <= json.loads(rnd.read_text())["eval_score_mean"] <= 1.0
     png = tmp_path / "curve.png"
-    proc = subprocess.run(
-        [sys.executable, str(here / "plot_runs.py"), "--run", f"virl={out}", "--random", str(rnd), "--out", str(png)],
-        capture_output=True, text=True, timeout=120, check=False,
-    )  # fmt: skip
+    plot = [str(here / "plot_runs.py"), "--run", f"virl={out}", "--random", str(rnd), "--out", str(png)]
+    proc = subprocess.run([sys.executable, *plot], capture_output=True, text=True, timeout=120, check=False)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "| virl | 1 | 96 |" in proc.stdout
     pytest.importorskip("matplotlib")

@@ -51,7 +51,9 @@ def table(groups: list[tuple[str, list[dict[str, Any]]]], random: dict[str, Any]
     return "\n".join(rows)
 
 
-def plot(groups: list[tuple[str, list[dict[str, Any]]]], random: dict[str, Any] | None, out: Path, title: str) -> bool:
+def plot(
+    groups: list[tuple[str, list[dict[str, Any]]]], random: dict[str, Any] | None, out: Path, title: str
+) -> bool:
     """Mean curve and min-max band per group; False when matplotlib is missing."""
     try:
         import matplotlib

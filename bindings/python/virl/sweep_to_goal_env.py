@@ -95,7 +95,8 @@ class SweepToGoalEnv(gym.Env[ObsType, np.ndarray], EzPickle):
             (the paper's missed-detection ablation).
 
     ``info`` always carries ``eval_score`` (fraction of counted debris entirely in the goal) and
-    ``is_success`` (score 1), and with ``reward="virl"`` after a step ``env_reward``. Pickling rebuilds the environment from its arguments.
+    ``is_success`` (score 1), and with ``reward="virl"`` after a step ``env_reward``. Pickling
+    rebuilds the environment from its arguments.
     """
 
     metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": None}  # noqa: RUF012

@@ -4,7 +4,9 @@
 //! - `spearman_reward_time`: mean over videos of Spearman(reward, frame index);
 //! - `last_above_first`: fraction of videos whose last frame scores above the first;
 //! - with `--random-rollouts N`, `corr_reward_score_random`: Pearson correlation of the reward with
-//!   the environment's `eval_score` over every frame of N random-policy episodes.
+//!   the environment's `eval_score` over every frame of N random-policy episodes (null when the
+//!   score never changes), and `corr_reward_env_reward_random`, with the environment's dense
+//!   (distance-shaped) reward.
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -67,18 +69,23 @@ fn convert(b: &virl_envs::ObjectBox) -> ObjectBox {
     ObjectBox { id: b.id, class, bbox_xyxy_px: b.bbox_xyxy_px }
 }
 
-/// Correlation of reward and eval_score over every frame of `n` random episodes (`None` when
-/// either is constant, e.g. no random episode ever moved a debris into the goal).
-fn random_rollouts(
-    model: &mut RewardModel,
-    cfg: EnvConfig,
-    n: usize,
-    seed: u64,
-) -> Result<(Option<f64>, usize), String> {
-    let size = model.image_size_px();
+/// What random rollouts measure.
+struct RandomRollouts {
+    /// Pearson(learned reward, eval_score) over every frame (`None` when either is constant,
+    /// e.g. no random episode ever moved a debris into the goal).
+    corr_score: Option<f64>,
+    /// Pearson(learned reward, the environment's dense reward) over every frame after a step.
+    corr_env_reward: Option<f64>,
+    frames: usize,
+}
+
+/// Correlations of the learned reward over every frame of `n` random episodes.
+fn random_rollouts(model: &mut RewardModel, cfg: EnvConfig, n: usize, seed: u64) -> Result<RandomRollouts, String> {
+    let size = model.render_size_px();
     let mut env = SweepToGoalEnv::new(cfg).map_err(|e| e.to_string())?;
     let mut rng = Pcg64::seed_from_u64(seed);
-    let (mut rewards, mut scores) = (Vec::new(), Vec::new());
+    let (mut rewards, mut scores, mut env_rewards, mut learned_after_step) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for ep in 0..n {
         env.reset(Some(seed.wrapping_add(ep as u64)));
         let (mut frames, mut boxes) = (Vec::new(), Vec::new());
@@ -93,12 +100,18 @@ fn random_rollouts(
             for a in &mut action {
                 *a = rng.random_range(-1.0f32..=1.0);
             }
-            env.step(&action).map_err(|e| e.to_string())?;
+            env_rewards.push(f64::from(env.step(&action).map_err(|e| e.to_string())?.reward));
         }
-        rewards
-            .extend(model.rewards(&frames, size, size, &boxes).map_err(|e| e.to_string())?.into_iter().map(f64::from));
+        let r: Vec<f64> =
+            model.rewards(&frames, size, size, &boxes).map_err(|e| e.to_string())?.into_iter().map(f64::from).collect();
+        learned_after_step.extend_from_slice(&r[1..]);
+        rewards.extend(r);
     }
-    Ok((pearson(&rewards, &scores), rewards.len()))
+    Ok(RandomRollouts {
+        corr_score: pearson(&rewards, &scores),
+        corr_env_reward: pearson(&learned_after_step, &env_rewards),
+        frames: rewards.len(),
+    })
 }
 
 pub fn run(args: &EvalArgs) -> Result<String, String> {
@@ -172,10 +185,11 @@ pub fn run(args: &EvalArgs) -> Result<String, String> {
             (None, None) => Embodiment::Gripper,
         };
         let debris = args.rollout_debris.or(args.debris.first().copied()).unwrap_or(3);
-        let (corr, frames) = random_rollouts(&mut model, EnvConfig::new(emb, debris), args.random_rollouts, args.seed)?;
-        out["corr_reward_score_random"] = corr.into();
+        let r = random_rollouts(&mut model, EnvConfig::new(emb, debris), args.random_rollouts, args.seed)?;
+        out["corr_reward_score_random"] = r.corr_score.into();
+        out["corr_reward_env_reward_random"] = r.corr_env_reward.into();
         out["random_rollouts"] = args.random_rollouts.into();
-        out["random_rollout_frames"] = frames.into();
+        out["random_rollout_frames"] = r.frames.into();
         out["random_rollout_env"] = format!("{emb} {debris} debris").into();
     }
     out["per_video"] = per_video.into();
