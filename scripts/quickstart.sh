@@ -21,20 +21,22 @@ cargo build --release --locked -p virl-envs --examples
 cargo build --release --locked -p virl --bin virl
 VIRL=./target/release/virl
 
-echo "== 1. demonstrations (XIRL layout) in $OUT/demos"
+# named by what it holds: re-running resumes it, another seed makes another one
+DEMOS="$OUT/demos-64px-seed$SEED"
+echo "== 1. demonstrations (XIRL layout) in $DEMOS"
 $VIRL demos --embodiment gripper,shortstick,mediumstick,longstick --debris 1,2,3 \
-    --variant demo --episodes 10 --valid-fraction 0.2 --size 64 --seed "$SEED" --out "$OUT/demos"
+    --variant demo --episodes 10 --valid-fraction 0.2 --size 64 --seed "$SEED" --out "$DEMOS"
 ./target/release/examples/episode_gif --out "$OUT/gifs" --debris 3 --size 192 --policy expert --seed 7 > /dev/null
 
 ENCODER="builtin:$EMBODIMENT"
 if [ "$PRETRAIN_STEPS" -gt 0 ]; then
     echo "== 2. pretrain a small encoder for $PRETRAIN_STEPS steps (holding out the $EMBODIMENT)"
-    $VIRL pretrain --data "$OUT/demos" --holdout "$EMBODIMENT" --debris 1,2 --preset small \
-        --steps "$PRETRAIN_STEPS" --out "$OUT/encoder"
-    ENCODER="$OUT/encoder"
+    $VIRL pretrain --data "$DEMOS" --holdout "$EMBODIMENT" --debris 1,2 --preset small \
+        --steps "$PRETRAIN_STEPS" --out "$OUT/encoder-$PRETRAIN_STEPS"
+    ENCODER="$OUT/encoder-$PRETRAIN_STEPS"
 fi
 echo "== 2. the learned reward ($ENCODER) on the held-out $EMBODIMENT's 3-debris demos"
-$VIRL eval-reward --encoder "$ENCODER" --data "$OUT/demos" --embodiments "$EMBODIMENT" --debris 3 --json \
+$VIRL eval-reward --encoder "$ENCODER" --data "$DEMOS" --embodiments "$EMBODIMENT" --debris 3 --json \
     > "$OUT/reward_eval.json"
 python3 -c "
 import json; d = json.load(open('$OUT/reward_eval.json'))
