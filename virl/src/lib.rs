@@ -16,6 +16,11 @@
 //! | `L = L_tcc + lambda_rec L_rec` | [`VirlModel`], [`TccLoss`], [`Decoder`] |
 //! | config + parameters on disk | [`Checkpoint`] |
 //! | embeddings -> rewards | [`GoalReward`] |
+//! | pixels -> boxes (X-MAGICAL colours), fallback to the previous frame | [`PixelDetector`], [`TrackingDetector`] |
+//! | videos in memory, resized to the encoder | [`TrainVideo`], `load_videos` (feature `envs`) |
+//! | TCC + reconstruction pretraining, resumable | [`Pretrainer`], [`Adam`] |
+//! | encoder folder / built-in name -> rewards of frames | [`RewardModel`], `builtin_encoders` (feature `builtin-encoders`) |
+//! | rewards of simulator frames, batched | `EnvReward` (feature `envs`) |
 //! | flat-colour frame -> boxes (no annotations) | [`PixelDetector`], [`TrackingDetector`] |
 //!
 //! ```
