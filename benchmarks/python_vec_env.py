@@ -2,6 +2,7 @@
 
     python benchmarks/python_vec_env.py                # Python only
     python benchmarks/python_vec_env.py --rust         # also runs the Rust `throughput` example
+    python benchmarks/python_vec_env.py --reward virl --render 64 --envs 1 4 16   # learned reward
 
 Steps ``gym.make_vec(id, num_envs=N, observation="pixels", frame_size=112,
 autoreset_mode="same_step")`` with uniform random actions (pre-drawn, cycled) for N = 1, 8, 32,
@@ -39,6 +40,7 @@ def python_steps_per_s(args: argparse.Namespace, n: int) -> dict[str, Any]:
         observation="pixels",
         frame_size=args.render,
         autoreset_mode="same_step",
+        **({"reward": "virl"} if args.reward == "virl" else {}),
     )
     envs.reset(seed=0)
     rng = np.random.default_rng(1)
@@ -94,6 +96,9 @@ def main() -> None:
     p.add_argument("--envs", type=int, nargs="+", default=[1, 8, 32])
     p.add_argument("--rust", action="store_true", help="also time the pure-Rust example")
     p.add_argument("--repeat", type=int, default=5, help="trials per figure; the best one is kept")
+    p.add_argument(
+        "--reward", choices=["env", "virl"], default="env", help="virl: the built-in learned reward"
+    )
     args = p.parse_args()
     results = []
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -121,7 +126,7 @@ def main() -> None:
             row["python_cpu_overhead"] = round(cpu_py / cpu_rust - 1.0, 4)
         results.append({"envs": n, **row})
     print(json.dumps({
-        "embodiment": args.embodiment, "debris": args.debris, "render": args.render,
+        "embodiment": args.embodiment, "debris": args.debris, "render": args.render, "reward": args.reward,
         "steps": args.steps, "repeat": args.repeat, "python_version": sys.version.split()[0],
         "cores": os.cpu_count(), "load_avg_1min": round(os.getloadavg()[0], 2), "results": results,
     }))  # fmt: skip

@@ -38,9 +38,11 @@ pub(crate) struct PyVecEnv {
     reward: Option<SharedReward>,
     /// The environment rewards of the last step when a reward model replaced them.
     last_env_rewards: Vec<f32>,
-    /// Render buffers for the reward model: states and frames at its size.
+    /// Render buffers for the reward model: states and frames at its size, and an all-false
+    /// reset mask (a reset that only observes).
     scratch_states: Vec<f32>,
     scratch_frames: Vec<u8>,
+    observe_only: Vec<bool>,
 }
 
 impl PyVecEnv {
@@ -94,15 +96,16 @@ impl PyVecEnv {
             (Some(f), true) => Some(slice(f)?),
             _ => None,
         };
-        let (vec, states, scratch) = (&mut self.vec, &mut self.scratch_states, &mut self.scratch_frames);
+        let (vec, states, scratch, none) =
+            (&mut self.vec, &mut self.scratch_states, &mut self.scratch_frames, &self.observe_only);
         let learned = py.detach(|| -> VirlResult<Vec<f32>> {
             let frames = match frames {
                 Some(f) => f,
                 None => {
-                    // A reset with an all-false mask only observes: render at the model's size.
+                    // Render at the model's size.
                     states.resize(n * vec.spec().state_dim, 0.0);
                     scratch.resize(n * (size as usize).pow(2) * 3, 0);
-                    vec.reset(Some(&vec![false; n]), None, states, Some((scratch, size)))?;
+                    vec.reset(Some(none), None, states, Some((scratch, size)))?;
                     scratch
                 }
             };
@@ -149,6 +152,7 @@ impl PyVecEnv {
             last_env_rewards: Vec::new(),
             scratch_states: Vec::new(),
             scratch_frames: Vec::new(),
+            observe_only: vec![false; num_envs],
         })
     }
 

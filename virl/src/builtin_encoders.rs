@@ -38,7 +38,7 @@ builtin!("gripper", "shortstick", "mediumstick", "longstick");
 
 /// Loads a built-in encoder by name (ignoring case, `-` and `_`: `short-stick` works).
 pub fn load(name: &str) -> Result<RewardModel> {
-    let key: String = name.chars().filter(|c| *c != '-' && *c != '_').flat_map(char::to_lowercase).collect();
+    let key = crate::name_key(name);
     let (encoder, reward) = files(&key).ok_or_else(|| {
         VirlError::Encoder(format!("unknown built-in encoder {name:?} (known: {})", NAMES.join(", ")))
     })?;

@@ -14,6 +14,8 @@
 //! your own videos, are valid, and a detector then supplies boxes).
 
 use crate::error::{Result, VirlError};
+// SplitMix64: independent, portable seeds for each video from the dataset seed.
+use crate::seed::splitmix64 as mix;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use virl_envs::{Embodiment, EnvConfig, Expert, ExpertConfig, SweepToGoalEnv, Variant};
@@ -113,14 +115,6 @@ fn io(path: &Path, e: std::io::Error) -> VirlError {
 
 fn bad(msg: impl Into<String>) -> VirlError {
     VirlError::Dataset(msg.into())
-}
-
-/// SplitMix64: independent, portable seeds for each video from the dataset seed.
-fn mix(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
 }
 
 impl DemoSpec {

@@ -84,10 +84,12 @@ impl EnvReward {
     /// frames of the last [`EnvReward::rewards`] call are used.
     pub fn rewards_of_rendered(&mut self, envs: &[SweepToGoalEnv], frames: Option<&[u8]>) -> Result<Vec<f32>> {
         let size = self.render_size_px();
-        self.boxes.clear();
-        for env in envs {
+        // keep each env's box list (and its allocation) from step to step
+        self.boxes.resize_with(envs.len(), Vec::new);
+        for (env, boxes) in envs.iter().zip(&mut self.boxes) {
             env.object_boxes_into(size, &mut self.scratch);
-            self.boxes.push(self.scratch.iter().map(object_box).collect());
+            boxes.clear();
+            boxes.extend(self.scratch.iter().map(object_box));
         }
         let s = size as usize;
         let frames = frames.unwrap_or(&self.frames);

@@ -79,6 +79,7 @@ mod pretrain_batch;
 mod resnet;
 mod reward;
 mod reward_model;
+mod seed;
 pub mod stats;
 mod tcc;
 mod transformer_conv;
@@ -113,6 +114,6 @@ pub use reward::{GoalReward, RewardForm};
 pub use reward_model::{RewardModel, TrainedOn};
 pub use tcc::TccLoss;
 pub use transformer_conv::{TransformerConv, TransformerConvConfig};
-pub use video_set::TrainVideo;
 #[cfg(feature = "envs")]
 pub use video_set::{load_videos, VideoFilter};
+pub use video_set::{name_key, TrainVideo};

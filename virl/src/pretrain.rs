@@ -91,10 +91,7 @@ impl Default for PretrainOptions {
 
 /// SplitMix64 of a pair: the seed of step `k`'s random numbers.
 fn step_seed(seed: u64, step: usize) -> u64 {
-    let mut z = seed ^ (step as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15).wrapping_add(0xD1B5_4A32_D192_ED03);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
+    crate::seed::finalise(seed ^ (step as u64).wrapping_mul(crate::seed::GOLDEN).wrapping_add(0xD1B5_4A32_D192_ED03))
 }
 
 /// `k` distinct values of `0..n` in random order (partial Fisher-Yates; `k <= n`).
@@ -350,9 +347,20 @@ impl Pretrainer {
         Ok(log)
     }
 
-    /// Embeddings of the given frames of a video (no missed detections), one row per frame.
+    /// Embeddings of the given frames of a video (no missed detections), one row per frame, in
+    /// batches of [`RewardModel::BATCH_FRAMES`].
     pub fn embed_frames(&self, video: &TrainVideo, frames: &[usize]) -> Result<Vec<Vec<f32>>> {
-        embed_frames(&self.model, &self.device, video, frames)
+        let s = video.size_px;
+        let mut graphify = Graphify::new(0.0, 0)?;
+        let mut out = Vec::with_capacity(frames.len());
+        for chunk in frames.chunks(RewardModel::BATCH_FRAMES) {
+            let graphs = chunk
+                .iter()
+                .map(|&k| graphify.frame(video.frame(k), s, s, &video.boxes[k]))
+                .collect::<Result<Vec<_>>>()?;
+            out.extend(self.model.embed(&GraphBatch::new(&graphs, &self.device)?)?.to_vec2::<f32>()?);
+        }
+        Ok(out)
     }
 
     /// XIRL's validation alignment: Kendall's tau between every ordered pair of `videos`, every
@@ -427,24 +435,6 @@ impl Pretrainer {
         let last = Tensor::from_vec(last, (videos.len(), dim), &self.device)?;
         GoalReward::fit(&first, &last, form)
     }
-}
-
-/// Embeds chosen frames of a video in batches of [`RewardModel::BATCH_FRAMES`].
-pub(crate) fn embed_frames(
-    model: &VirlModel,
-    device: &Device,
-    video: &TrainVideo,
-    frames: &[usize],
-) -> Result<Vec<Vec<f32>>> {
-    let s = video.size_px;
-    let mut graphify = Graphify::new(0.0, 0)?;
-    let mut out = Vec::with_capacity(frames.len());
-    for chunk in frames.chunks(RewardModel::BATCH_FRAMES) {
-        let graphs =
-            chunk.iter().map(|&k| graphify.frame(video.frame(k), s, s, &video.boxes[k])).collect::<Result<Vec<_>>>()?;
-        out.extend(model.embed(&GraphBatch::new(&graphs, device)?)?.to_vec2::<f32>()?);
-    }
-    Ok(out)
 }
 
 #[cfg(test)]

@@ -114,12 +114,16 @@ impl GoalReward {
                 d * d
             })
             .sum();
+        self.reward_of_sq_dist(d2)
+    }
+
+    fn reward_of_sq_dist(&self, d2: f64) -> f32 {
         (-self.form.apply(d2) / self.scale) as f32
     }
 
     /// Rewards of `(b, e)` embeddings, `(b,)`.
     pub fn rewards(&self, emb: &Tensor) -> Result<Vec<f32>> {
-        Ok(sq_dists(emb, &self.goal)?.into_iter().map(|d2| (-self.form.apply(d2) / self.scale) as f32).collect())
+        Ok(sq_dists(emb, &self.goal)?.into_iter().map(|d2| self.reward_of_sq_dist(d2)).collect())
     }
 }
 

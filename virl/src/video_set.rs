@@ -9,6 +9,12 @@
 use crate::error::{Result, VirlError};
 use crate::object_box::ObjectBox;
 
+/// How embodiment folder names are compared: lower case, without `-` and `_`
+/// (`Short-Stick`, `short_stick` and `shortstick` are one embodiment).
+pub fn name_key(name: &str) -> String {
+    name.chars().filter(|c| *c != '-' && *c != '_').flat_map(char::to_lowercase).collect()
+}
+
 /// One video, frames `u8 (t, size, size, 3)` with boxes in the same pixels.
 #[derive(Debug, Clone)]
 pub struct TrainVideo {
@@ -94,7 +100,7 @@ mod loader {
     use crate::demo_dataset::read_video;
     use crate::error::{Result, VirlError};
     use crate::frame_resize::{resize_area, resize_boxes};
-    use crate::object_box::{ObjectBox, ObjectClass};
+    use crate::object_box::ObjectBox;
     use rayon::prelude::*;
     use std::path::{Path, PathBuf};
 
@@ -111,10 +117,6 @@ mod loader {
         pub max_per_embodiment: Option<usize>,
     }
 
-    fn norm(s: &str) -> String {
-        s.chars().filter(|c| *c != '-' && *c != '_').flat_map(char::to_lowercase).collect()
-    }
-
     fn sorted_dirs(dir: &Path) -> Result<Vec<PathBuf>> {
         let mut out: Vec<PathBuf> = std::fs::read_dir(dir)
             .map_err(|e| VirlError::Dataset(format!("{}: {e}", dir.display())))?
@@ -125,18 +127,9 @@ mod loader {
         Ok(out)
     }
 
-    fn convert(b: &virl_envs::ObjectBox) -> ObjectBox {
-        let class = match b.class {
-            virl_envs::ObjectClass::Agent => ObjectClass::Agent,
-            virl_envs::ObjectClass::Debris => ObjectClass::Debris,
-            virl_envs::ObjectClass::Goal => ObjectClass::Goal,
-        };
-        ObjectBox { id: b.id, class, bbox_xyxy_px: b.bbox_xyxy_px }
-    }
-
     /// Boxes of a frames-only video from the pixel detector, falling back to the previous
     /// frame's boxes where detection fails (paper A.7).
-    fn detect_boxes(name: &str, frames: &[u8], _t: usize, h: usize, w: usize) -> Result<Vec<Vec<ObjectBox>>> {
+    fn detect_boxes(name: &str, frames: &[u8], h: usize, w: usize) -> Result<Vec<Vec<ObjectBox>>> {
         let tracked = crate::TrackingDetector::default().detect_video(frames, h, w)?;
         tracked
             .into_iter()
@@ -166,13 +159,13 @@ mod loader {
                 filter.split
             )));
         }
-        let wanted: Vec<String> = filter.embodiments.iter().map(|e| norm(e)).collect();
+        let wanted: Vec<String> = filter.embodiments.iter().map(|e| super::name_key(e)).collect();
         let mut jobs = Vec::new();
         let mut seen = Vec::new();
         for emb_dir in sorted_dirs(&split_dir)? {
             let emb = emb_dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
             seen.push(emb.clone());
-            if !wanted.is_empty() && !wanted.contains(&norm(&emb)) {
+            if !wanted.is_empty() && !wanted.contains(&super::name_key(&emb)) {
                 continue;
             }
             for video_dir in sorted_dirs(&emb_dir)? {
@@ -197,8 +190,8 @@ mod loader {
                 let [h, w] = [video.hw[0] as usize, video.hw[1] as usize];
                 let t = video.num_frames;
                 let boxes: Vec<Vec<ObjectBox>> = match &video.annotations {
-                    Some(a) => a.objects.iter().map(|f| f.iter().map(convert).collect()).collect(),
-                    None => detect_boxes(&name, &video.frames, t, h, w)?,
+                    Some(a) => a.objects.iter().map(|f| f.iter().map(crate::object_box).collect()).collect(),
+                    None => detect_boxes(&name, &video.frames, h, w)?,
                 };
                 let n = h * w * 3;
                 let mut frames = Vec::with_capacity(t * size_px * size_px * 3);

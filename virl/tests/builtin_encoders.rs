@@ -4,17 +4,17 @@
 use virl::{builtin_encoders, EnvReward, RewardModel};
 use virl_envs::{Embodiment, EnvConfig, Expert, ExpertConfig, SweepToGoalEnv};
 
-fn norm(s: &str) -> String {
-    s.chars().filter(|c| *c != '-' && *c != '_').flat_map(char::to_lowercase).collect()
-}
-
 #[test]
 fn each_builtin_encoder_never_saw_its_embodiment() {
     assert_eq!(builtin_encoders::NAMES.len(), Embodiment::ALL.len());
     for name in builtin_encoders::NAMES {
         let model = RewardModel::open(&format!("builtin:{name}")).unwrap();
         let trained = model.trained_on.as_ref().unwrap_or_else(|| panic!("{name}: no trained_on record"));
-        assert!(!trained.embodiments.iter().any(|e| norm(e) == *name), "{name}: trained on {:?}", trained.embodiments);
+        assert!(
+            !trained.embodiments.iter().any(|e| virl::name_key(e) == *name),
+            "{name}: trained on {:?}",
+            trained.embodiments
+        );
         assert_eq!(trained.embodiments.len(), 3, "{name}: the other three embodiments");
         assert_eq!(model.render_size_px(), 64);
     }

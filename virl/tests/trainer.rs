@@ -131,25 +131,8 @@ fn the_encoder_folder_loads_back_and_scores_starts_near_minus_one() {
     assert!(last > first, "last {last} vs first {first}");
     // frames of another size are resized: 48 px frames give the 32 px result
     let raw = virl::demo_dataset::read_video(&data.path().join(&train[0].name)).unwrap();
-    let boxes48: Vec<Vec<virl::ObjectBox>> = raw
-        .annotations
-        .unwrap()
-        .objects
-        .iter()
-        .map(|f| {
-            f.iter()
-                .map(|b| virl::ObjectBox {
-                    id: b.id,
-                    class: match b.class {
-                        virl_envs::ObjectClass::Agent => virl::ObjectClass::Agent,
-                        virl_envs::ObjectClass::Debris => virl::ObjectClass::Debris,
-                        virl_envs::ObjectClass::Goal => virl::ObjectClass::Goal,
-                    },
-                    bbox_xyxy_px: b.bbox_xyxy_px,
-                })
-                .collect()
-        })
-        .collect();
+    let boxes48: Vec<Vec<virl::ObjectBox>> =
+        raw.annotations.unwrap().objects.iter().map(|f| f.iter().map(virl::object_box).collect()).collect();
     let r48 = loaded.rewards(&raw.frames, 48, 48, &boxes48).unwrap();
     let r32 = loaded.rewards(&train[0].frames, 32, 32, &train[0].boxes).unwrap();
     assert_eq!(r48, r32);

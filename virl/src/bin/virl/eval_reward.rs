@@ -15,7 +15,7 @@ use clap::Args;
 use rand::{RngExt, SeedableRng};
 use rand_pcg::Pcg64;
 use virl::stats::{alignment_kendall_tau, pearson, spearman};
-use virl::{load_videos, ObjectBox, ObjectClass, RewardModel, VideoFilter};
+use virl::{load_videos, object_box, RewardModel, VideoFilter};
 use virl_envs::{Embodiment, EnvConfig, SweepToGoalEnv};
 
 /// `virl eval-reward` flags.
@@ -60,15 +60,6 @@ pub struct EvalArgs {
     json: bool,
 }
 
-fn convert(b: &virl_envs::ObjectBox) -> ObjectBox {
-    let class = match b.class {
-        virl_envs::ObjectClass::Agent => ObjectClass::Agent,
-        virl_envs::ObjectClass::Debris => ObjectClass::Debris,
-        virl_envs::ObjectClass::Goal => ObjectClass::Goal,
-    };
-    ObjectBox { id: b.id, class, bbox_xyxy_px: b.bbox_xyxy_px }
-}
-
 /// What random rollouts measure.
 struct RandomRollouts {
     /// Pearson(learned reward, eval_score) over every frame (`None` when either is constant,
@@ -92,7 +83,7 @@ fn random_rollouts(model: &mut RewardModel, cfg: EnvConfig, n: usize, seed: u64)
         let mut action = vec![0f32; env.spec().action_dim];
         loop {
             frames.extend(env.render(size as u32).map_err(|e| e.to_string())?);
-            boxes.push(env.object_boxes(size as u32).iter().map(convert).collect::<Vec<_>>());
+            boxes.push(env.object_boxes(size as u32).iter().map(object_box).collect::<Vec<_>>());
             scores.push(f64::from(env.eval_score()));
             if env.is_over() {
                 break;

@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
-use virl::{load_videos, PretrainOptions, Pretrainer, RewardForm, VideoFilter, VirlConfig};
+use virl::{load_videos, name_key, PretrainOptions, Pretrainer, RewardForm, VideoFilter, VirlConfig};
 use virl_envs::Embodiment;
 
 /// `virl pretrain` flags.
@@ -55,17 +55,14 @@ pub struct PretrainArgs {
     out: PathBuf,
 }
 
-/// Normalised embodiment name: lower case without `-` and `_`, as the loader compares them.
-fn norm(s: &str) -> String {
-    s.chars().filter(|c| *c != '-' && *c != '_').flat_map(char::to_lowercase).collect()
-}
-
 /// The training embodiments: `--embodiments`, or every embodiment folder of the train split but
 /// `--holdout`.
 fn embodiment_names(args: &PretrainArgs) -> Result<Vec<String>, String> {
-    let holdout = args.holdout.as_deref().map(norm);
+    let holdout = args.holdout.as_deref().map(name_key);
     if let Some(h) = &args.holdout {
-        if !Embodiment::ALL.iter().any(|e| norm(e.name()) == norm(h)) && !args.data.join("train").join(h).is_dir() {
+        if !Embodiment::ALL.iter().any(|e| name_key(e.name()) == name_key(h))
+            && !args.data.join("train").join(h).is_dir()
+        {
             return Err(format!("--holdout {h:?} is neither an embodiment nor a folder of the train split"));
         }
     }
@@ -80,14 +77,14 @@ fn embodiment_names(args: &PretrainArgs) -> Result<Vec<String>, String> {
             .collect();
         // the simulator's order (gripper, short, medium, long), then other folders by name
         names.sort_by_key(|n| {
-            (Embodiment::ALL.iter().position(|e| norm(e.name()) == norm(n)).unwrap_or(usize::MAX), n.clone())
+            (Embodiment::ALL.iter().position(|e| name_key(e.name()) == name_key(n)).unwrap_or(usize::MAX), n.clone())
         });
-        names.into_iter().filter(|n| Some(norm(n)) != holdout).collect()
+        names.into_iter().filter(|n| Some(name_key(n)) != holdout).collect()
     } else {
         args.embodiments.clone()
     };
     if let Some(h) = &holdout {
-        if chosen.iter().any(|n| &norm(n) == h) {
+        if chosen.iter().any(|n| &name_key(n) == h) {
             return Err(format!("--holdout {h} is also in --embodiments"));
         }
     }
