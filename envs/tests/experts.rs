@@ -84,14 +84,14 @@ fn same_shape_expert_pushes_only_targets() {
 fn experts_succeed_on_three_debris_within_the_default_limit() {
     // 20 randomised layouts per embodiment at the default episode limit (100 steps, 50 for the
     // long stick); the full table over 100 layouts is the `expert_success` example. The bar is
-    // 18/20 (90%). Not reached yet: the short stick (91% over 100 layouts, 17/20 on these) and
-    // the gripper (67%: it squares up well below each debris and carries it the whole way); both
-    // are held to what they do so that a regression still fails.
+    // 18/20 (90%). Not reached yet by the short stick (91% over 100 layouts, 17/20 on these),
+    // held to what it does so that a regression still fails. The gripper (99-100% over 100
+    // layouts for every expert seed tried) is held to 19.
     for e in ALL {
         let cfg = EnvConfig::new(e, 3);
         let wins = (0..20u64).filter(|&s| demo(&cfg, 5000 + s, s).0).count();
         let bar = match e {
-            Embodiment::Gripper => 13,
+            Embodiment::Gripper => 19,
             Embodiment::ShortStick => 17,
             _ => 18,
         };

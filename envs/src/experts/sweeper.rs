@@ -40,11 +40,28 @@ impl ExpertConfig {
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Phase {
     Choose,
-    Approach { aim: [f32; 2], via: Option<[f32; 2]> },
-    Face { aim: [f32; 2], last_angle: f32, stalled: u32 },
-    Push { aim_x: f32, grasped: bool },
-    Release { steps: u32 },
-    Retreat { until_y: f32, steps: u32 },
+    Approach {
+        aim: [f32; 2],
+        via: Option<[f32; 2]>,
+    },
+    Face {
+        aim: [f32; 2],
+        last_angle: f32,
+        stalled: u32,
+    },
+    Push {
+        aim_x: f32,
+        grasped: bool,
+    },
+    /// Gripper: go for the target along the straight line to it, claw open, first backing off
+    /// to a point from which it lies ahead.
+    Grab {
+        go: bool,
+    },
+    Retreat {
+        until_y: f32,
+        steps: u32,
+    },
 }
 
 /// A scripted demonstrator for any embodiment. Call [`Expert::reset`] after every environment
@@ -87,6 +104,31 @@ fn body_of(env: &SweepToGoalEnv) -> Body {
 fn x_limit(body: &Body) -> f32 {
     (crate::world::ARENA_HALF - body.reach - 0.03).max(0.0)
 }
+
+/// Whether a debris at robot-frame `l` sits in the gripper's claw.
+fn in_claw(l: [f32; 2]) -> bool {
+    (0.18..0.42).contains(&l[1]) && l[0].abs() < 0.08
+}
+
+/// Where the gripper carries a debris now at `x` to: along a side wall rather than into it, and
+/// beside the debris already in the goal rather than onto them (the pair would jam below the top
+/// wall, short of the goal line).
+fn carry_x(env: &SweepToGoalEnv, x: f32) -> f32 {
+    const LIM: f32 = 0.8;
+    const GAP: f32 = 0.34;
+    let mut x = x.clamp(-LIM, LIM);
+    for g in (0..env.spec().num_debris).filter(|&i| env.debris_in_goal(i)).map(|i| env.debris_pose(i).xy[0]) {
+        if (g - x).abs() < GAP {
+            let left = g - GAP >= -LIM && (x < g || g + GAP > LIM);
+            x = if left { g - GAP } else { g + GAP };
+        }
+    }
+    x
+}
+
+/// Largest angle from straight up at which the gripper drives at a debris: steeper approaches
+/// sweep the claw over the debris' row neighbours and leave a long turn to carry it up.
+const GRAB_MAX_ANGLE: f32 = 0.9;
 
 /// Robot-frame coordinates of a world point: (lateral, forward).
 fn local(robot: Pose2, p: [f32; 2]) -> [f32; 2] {
@@ -152,11 +194,9 @@ impl Expert {
         let robot = env.robot_pose();
         let body = body_of(env);
         let long = env.config().embodiment == Embodiment::LongStick;
+        let gripper = env.config().embodiment == Embodiment::Gripper;
         let max_speed = 0.8 * self.speed;
-        // The gripper squares up below the debris before pushing; its claw must clear the debris
-        // while it turns there.
-        let turn_room = if env.config().embodiment == Embodiment::Gripper { body.reach + 0.1 } else { 0.0 };
-        let stand_off = (body.front + 0.12).max(turn_room) + self.clearance;
+        let stand_off = body.front + 0.12 + self.clearance;
         let mut drive = [0.0f32, 0.0];
         let mut grip = -1.0f32;
         // At most a few phase changes per step; each arm either acts or moves on.
@@ -167,6 +207,13 @@ impl Expert {
                     if rem.is_empty() {
                         drive = [0.0, 0.0];
                         break;
+                    }
+                    if gripper {
+                        let unit = self.plan_first(env, &rem, robot, &body, body.front);
+                        self.target = Some(unit[0]);
+                        self.partner = None;
+                        self.phase = Phase::Grab { go: false };
+                        continue;
                     }
                     let aim = if long {
                         self.target = None;
@@ -229,6 +276,26 @@ impl Expert {
                     drive = a;
                     break;
                 }
+                Phase::Grab { go } => {
+                    let Some(t) = self.target.filter(|&t| !env.debris_in_goal(t)) else {
+                        self.phase = Phase::Choose;
+                        continue;
+                    };
+                    let d = env.debris_pose(t).xy;
+                    if in_claw(local(robot, d)) {
+                        self.phase = Phase::Push { aim_x: d[0], grasped: false };
+                        continue;
+                    }
+                    // Still closed around the debris just delivered: open before moving off.
+                    if env.finger_width() < 0.6 {
+                        drive = [0.0, 0.0];
+                        break;
+                    }
+                    let (a, go) = self.grab_drive(env, robot, &body, t, max_speed, go);
+                    drive = a;
+                    self.phase = Phase::Grab { go };
+                    break;
+                }
                 Phase::Face { aim, last_angle, stalled } => {
                     let err = wrap(-robot.angle_rad);
                     // Pushing steers as it goes: start once roughly facing the goal.
@@ -263,12 +330,11 @@ impl Expert {
                         None => rem.is_empty() || (robot.xy[1] > 0.7 && env.robot_speed() < 0.05),
                     };
                     if done {
-                        let until_y = self.lane_y(env, &Self::obstacles(env), &body, stand_off);
-                        // The claw opened on the last stretch: back out at once.
-                        let open = env.finger_width() > 0.6;
-                        self.phase = if grasped && !open {
-                            Phase::Release { steps: 1 }
+                        // The gripper backs off on its way to the next debris (see `grab_drive`).
+                        self.phase = if gripper {
+                            Phase::Choose
                         } else {
+                            let until_y = self.lane_y(env, &Self::obstacles(env), &body, stand_off);
                             Phase::Retreat { until_y, steps: 12 }
                         };
                         continue;
@@ -299,10 +365,7 @@ impl Expert {
                                 self.phase = Phase::Choose;
                                 continue;
                             }
-                            let in_claw = env.config().embodiment == Embodiment::Gripper
-                                && (0.18..0.42).contains(&l[1])
-                                && l[0].abs() < 0.08;
-                            (d[0], grasped || in_claw)
+                            (d[0], grasped || (gripper && in_claw(l)))
                         }
                         None => (aim_x, false),
                     };
@@ -312,22 +375,13 @@ impl Expert {
                     if grasped && !near {
                         grip = 1.0;
                     }
+                    let x = if gripper { carry_x(env, x) } else { x };
                     let heading = bearing(x - robot.xy[0], 1.05 - robot.xy[1]);
                     let err = wrap(heading - robot.angle_rad);
                     // An off-centre load twists the long stick: slow down until it is square again.
                     let k = if long { 6 } else { 1 };
                     drive = [max_speed * err.cos().max(0.0).powi(k), turn_towards(err)];
                     self.phase = Phase::Push { aim_x, grasped };
-                    break;
-                }
-                Phase::Release { steps } => {
-                    if steps == 0 {
-                        let until_y = self.lane_y(env, &Self::obstacles(env), &body, stand_off);
-                        self.phase = Phase::Retreat { until_y, steps: 12 };
-                        continue;
-                    }
-                    drive = [0.0, 0.0];
-                    self.phase = Phase::Release { steps: steps - 1 };
                     break;
                 }
                 Phase::Retreat { until_y, steps } => {
@@ -359,6 +413,61 @@ impl Expert {
         if out.len() > 2 {
             out[2] = grip;
         }
+    }
+
+    /// The gripper's drive towards target `t` and whether it is now going straight for it: once
+    /// the target lies ahead within [`GRAB_MAX_ANGLE`] of straight up, nothing else is in the way
+    /// and the claw can turn to it without touching anything, straight at it; until then, to a
+    /// staging point below it on the robot's side, from which it does (straight back while even
+    /// that way is blocked).
+    fn grab_drive(
+        &self,
+        env: &SweepToGoalEnv,
+        robot: Pose2,
+        body: &Body,
+        t: usize,
+        max_speed: f32,
+        go: bool,
+    ) -> ([f32; 2], bool) {
+        let d = env.debris_pose(t).xy;
+        let others: Vec<[f32; 2]> =
+            (0..env.spec().num_debris).filter(|&i| i != t).map(|i| env.debris_pose(i).xy).collect();
+        let (dx, dy) = (d[0] - robot.xy[0], d[1] - robot.xy[1]);
+        let dist = dx.hypot(dy);
+        let corridor = crate::embodiment::ROBOT_RADIUS + crate::shape::STAR_OUTER_RADIUS + 0.02;
+        let reach = body.reach + crate::shape::STAR_OUTER_RADIUS + 0.02;
+        let err = wrap(bearing(dx, dy) - robot.angle_rad);
+        let stop = [d[0] - dx / dist.max(1e-6) * 0.3, d[1] - dy / dist.max(1e-6) * 0.3];
+        let clear = segment_clear(robot.xy, stop, others.iter().copied(), corridor);
+        // A debris near a side wall is taken from (nearly) straight below: pushed from the side,
+        // it would jam against the wall.
+        let side = if dx > 0.0 { -1.0 } else { 1.0 };
+        let max_angle = if d[0].abs() > 0.65 && side * d[0] < 0.0 { 0.3 } else { GRAB_MAX_ANGLE };
+        let upward = dy > 0.0 && dx.abs() <= dy * max_angle.tan() + 0.05;
+        // Turning in place swings the claw: nothing may be within its reach on the way round
+        // (the claw is about 0.6 rad wide on either side of the heading).
+        let free = |p: &[f32; 2]| {
+            let q = wrap(bearing(p[0] - robot.xy[0], p[1] - robot.xy[1]) - robot.angle_rad);
+            (p[0] - robot.xy[0]).hypot(p[1] - robot.xy[1]) > reach || q < err.min(0.0) - 0.6 || q > err.max(0.0) + 0.6
+        };
+        let can_turn = err.abs() < 0.25 || (dist > reach && others.iter().all(free));
+        if (go && dy > 0.0 && err.abs() < 1.2) || (upward && clear && can_turn) {
+            let (a, _) = drive_to(robot, d, max_speed, false);
+            return (a, true);
+        }
+        // The staging point: on the robot's side, just beyond the claw's reach.
+        let l = reach + 0.02 + self.clearance;
+        let phi = max_angle.min((dx.abs() / l).min(1.0).asin()) * 0.9;
+        let lim = crate::world::ARENA_HALF - 0.25;
+        let s = [(d[0] + side * l * phi.sin()).clamp(-lim, lim), (d[1] - l * phi.cos()).max(-lim)];
+        let mut all = others.clone();
+        all.push(d);
+        if segment_clear(robot.xy, s, all.iter().copied(), corridor) {
+            let (a, _) = drive_to(robot, s, max_speed, true);
+            return (a, false);
+        }
+        // Blocked: straight back, squaring up.
+        ([-max_speed, turn_towards(wrap(-robot.angle_rad))], false)
     }
 
     /// The debris to push next (one, or two neighbours the medium stick takes at once): the start
