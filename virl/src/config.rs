@@ -11,10 +11,12 @@
 //! `paper` follows the paper's appendix A.3 (ResNet-18, 512-d node features, 512-d graph
 //! embedding) and XIRL's X-MAGICAL pretraining values (4 videos x 40 frames, Adam at 1e-5,
 //! 4,000 iterations). The graph transformer's depth and head count, the decoder and
-//! `lambda_rec` are not given by the paper: those values are ours. `small` keeps torchvision's
-//! ResNet layout with narrow widths and pretrains on 4 videos x 8 frames for 1,000 steps, so that
-//! pretraining fits a 2-core CPU (about 2.5 s a step measured on a busy 2-core machine);
-//! `tiny` is for tests.
+//! `lambda_rec` are not given by the paper: those values are ours. Both presets use
+//! `lambda_rec = 1`; a larger weight made the held-out reward follow the robot's position more
+//! (`virl/encoders/README.md`). `small` keeps torchvision's ResNet layout with narrow widths and
+//! pretrains on 4 videos x 8 frames, 1,000 steps by default, so that pretraining fits a 2-core
+//! CPU (the built-in encoders took 300 steps, about 0.8 s a step on one thread); `tiny` is for
+//! tests.
 //!
 //! ```
 //! let cfg = virl::VirlConfig::preset("small").unwrap();
@@ -291,7 +293,7 @@ impl VirlConfig {
             },
             decoder: DecoderConfig { target_size_px: 16, channels: vec![32, 16] },
             tcc: TccConfig::default(),
-            lambda_rec: 10.0,
+            lambda_rec: 1.0,
             pretrain: PretrainConfig {
                 batch_videos: 4,
                 frames_per_video: 8,
