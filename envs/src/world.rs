@@ -353,7 +353,18 @@ impl World {
     }
 }
 
+/// The tight world-frame box of a collider. A compound's own AABB is its local box rotated and
+/// boxed again (up to 40% too wide for a rotated star), so a compound is the union of its pieces'
+/// boxes, each computed from its own vertices.
 fn aabb_of(c: &Collider) -> [f32; 4] {
-    let a = c.compute_aabb();
+    let a = match c.shape().as_compound() {
+        Some(compound) => compound
+            .shapes()
+            .iter()
+            .map(|(piece_pose, piece)| piece.compute_aabb(&(*c.position() * *piece_pose)))
+            .reduce(|a, b| a.merged(&b))
+            .unwrap_or_else(|| c.compute_aabb()),
+        None => c.compute_aabb(),
+    };
     [a.mins.x, a.mins.y, a.maxs.x, a.maxs.y]
 }

@@ -52,11 +52,62 @@ fn initial_frames_match_goldens_pixel_for_pixel() {
     }
 }
 
+/// Independent of the box code: finds every pixel of each debris' fill or outline colour in the
+/// frame and compares their extent with the reported box (within 1.5 px, the rasteriser's
+/// rounding).
+/// Debris whose box comes within 4 px of another debris' box or of the goal zone are skipped
+/// (their pixels would mix with the neighbour's or the tinted zone's); returns the ids checked.
+fn assert_debris_boxes_match_pixels(env: &mut SweepToGoalEnv, size: u32, tag: &str) -> Vec<u32> {
+    let frame = env.render(size).expect("render");
+    let boxes = env.object_boxes(size);
+    assert_eq!(boxes.len(), env.spec().num_debris + 2);
+    assert_eq!(boxes[0].class, ObjectClass::Agent);
+    assert_eq!(boxes[boxes.len() - 1].class, ObjectClass::Goal);
+    let debris: Vec<_> = boxes.iter().filter(|b| b.class == ObjectClass::Debris).collect();
+    let near =
+        |a: [f32; 4], b: [f32; 4]| a[0] - 4.0 < b[2] && b[0] - 4.0 < a[2] && a[1] - 4.0 < b[3] && b[1] - 4.0 < a[3];
+    let mut checked = vec![];
+    let goal = boxes[boxes.len() - 1].bbox_xyxy_px;
+    let alone = |b: &&&virl_envs::ObjectBox| {
+        !near(b.bbox_xyxy_px, goal) && debris.iter().all(|o| o.id == b.id || !near(b.bbox_xyxy_px, o.bbox_xyxy_px))
+    };
+    for b in debris.iter().filter(alone) {
+        checked.push(b.id);
+        let (fill, outline) = colour_of_debris(b.colour.expect("debris colour"));
+        let mut lo = [f32::INFINITY; 2];
+        let mut hi = [f32::NEG_INFINITY; 2];
+        // Only this debris: pixels inside its box grown by 3 px (debris of one colour may be near).
+        let g = 3.0;
+        for y in 0..size {
+            for x in 0..size {
+                let (fx, fy) = (x as f32 + 0.5, y as f32 + 0.5);
+                let bb = b.bbox_xyxy_px;
+                if fx < bb[0] - g || fx > bb[2] + g || fy < bb[1] - g || fy > bb[3] + g {
+                    continue;
+                }
+                let i = ((y * size + x) * 3) as usize;
+                let px = [frame[i], frame[i + 1], frame[i + 2]];
+                if px == fill || px == outline {
+                    lo = [lo[0].min(x as f32), lo[1].min(y as f32)];
+                    hi = [hi[0].max(x as f32 + 1.0), hi[1].max(y as f32 + 1.0)];
+                }
+            }
+        }
+        let found = [lo[0], lo[1], hi[0], hi[1]];
+        for k in 0..4 {
+            assert!(
+                (found[k] - b.bbox_xyxy_px[k]).abs() <= 1.5,
+                "{tag} debris {}: pixels {found:?}, box {:?}",
+                b.id,
+                b.bbox_xyxy_px
+            );
+        }
+    }
+    checked
+}
+
 #[test]
 fn debris_boxes_are_tight_around_their_pixels() {
-    // Independent of the box code: find every pixel of each debris' fill colour in the frame and
-    // compare their extent with the reported box (within 1.5 px, the rasteriser's rounding).
-    let size = 224u32;
     for seed in 0..4u64 {
         let cfg = EnvConfig { variant: Variant::Colour, ..EnvConfig::new(Embodiment::ShortStick, 4) };
         let mut env = SweepToGoalEnv::new(cfg).expect("env");
@@ -64,43 +115,44 @@ fn debris_boxes_are_tight_around_their_pixels() {
         for _ in 0..6 {
             env.step(&[0.7, 0.2]).expect("step");
         }
-        let frame = env.render(size).expect("render");
-        let boxes = env.object_boxes(size);
-        assert_eq!(boxes.len(), 6);
-        assert_eq!(boxes[0].class, ObjectClass::Agent);
-        assert_eq!(boxes[5].class, ObjectClass::Goal);
-        for b in boxes.iter().filter(|b| b.class == ObjectClass::Debris) {
-            let (fill, outline) = colour_of_debris(b.colour.expect("debris colour"));
-            let mut lo = [f32::INFINITY; 2];
-            let mut hi = [f32::NEG_INFINITY; 2];
-            // Only this debris: pixels inside its box grown by 3 px (debris of one colour may be near).
-            let g = 3.0;
-            for y in 0..size {
-                for x in 0..size {
-                    let (fx, fy) = (x as f32 + 0.5, y as f32 + 0.5);
-                    let bb = b.bbox_xyxy_px;
-                    if fx < bb[0] - g || fx > bb[2] + g || fy < bb[1] - g || fy > bb[3] + g {
-                        continue;
-                    }
-                    let i = ((y * size + x) * 3) as usize;
-                    let px = [frame[i], frame[i + 1], frame[i + 2]];
-                    if px == fill || px == outline {
-                        lo = [lo[0].min(x as f32), lo[1].min(y as f32)];
-                        hi = [hi[0].max(x as f32 + 1.0), hi[1].max(y as f32 + 1.0)];
+        assert_debris_boxes_match_pixels(&mut env, 224, &format!("seed {seed}"));
+    }
+}
+
+#[test]
+fn rotated_star_and_shape_boxes_are_tight_around_their_pixels() {
+    // Stars are compound colliders (a core and five points): their box once came from the
+    // compound's rotated local box, up to 40% too wide. The expert's pushing turns the debris.
+    let mut turned_checked = 0;
+    for (k, variant) in [Variant::Standard, Variant::Shape].into_iter().enumerate() {
+        let cfg = EnvConfig {
+            variant,
+            debris_shape: virl_envs::DebrisShape::Star,
+            ..EnvConfig::new(Embodiment::MediumStick, 3)
+        };
+        let mut env = SweepToGoalEnv::new(cfg).expect("env");
+        let mut expert = virl_envs::Expert::new(virl_envs::ExpertConfig { seed: k as u64, ..Default::default() });
+        let mut action = vec![0.0; env.spec().action_dim];
+        for seed in 0..2u64 {
+            env.reset(Some(seed));
+            expert.reset();
+            for step in 0..60 {
+                expert.act(&env, &mut action);
+                env.step(&action).expect("step");
+                if step % 3 == 2 {
+                    let tag = format!("{variant} seed {seed} step {step}");
+                    for id in assert_debris_boxes_match_pixels(&mut env, 224, &tag) {
+                        let a = env.debris_pose(id as usize - 1).angle_rad;
+                        // 0 for a star turned by a multiple of 72 degrees, 1 halfway between.
+                        if (a * 2.5).sin().abs() > 0.5 {
+                            turned_checked += 1;
+                        }
                     }
                 }
             }
-            let found = [lo[0], lo[1], hi[0], hi[1]];
-            for k in 0..4 {
-                assert!(
-                    (found[k] - b.bbox_xyxy_px[k]).abs() <= 1.5,
-                    "seed {seed} debris {}: pixels {found:?}, box {:?}",
-                    b.id,
-                    b.bbox_xyxy_px
-                );
-            }
         }
     }
+    assert!(turned_checked >= 5, "too few turned debris were checked: {turned_checked}");
 }
 
 #[test]

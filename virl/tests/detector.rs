@@ -71,27 +71,10 @@ struct Survey {
     miss_kinds: std::collections::BTreeMap<String, usize>,
 }
 
-/// The simulator's boxes, with stars' boxes made tight: the simulator's come from the star's
-/// compound collider, whose box is the rotated local box's box (up to 40% too wide).
+/// The simulator's boxes (tight for every shape, rotated stars included: `envs/tests/frames.rs`
+/// checks them against the pixels).
 fn ground_truth(env: &SweepToGoalEnv, size: u32) -> Vec<virl_envs::ObjectBox> {
-    let mut gt = env.object_boxes(size);
-    let view_half = virl_envs::ARENA_HALF * 1.02;
-    let s = size as f32 / (2.0 * view_half);
-    for (i, b) in gt.iter_mut().filter(|b| b.class == virl_envs::ObjectClass::Debris).enumerate() {
-        if b.shape != Some(DebrisShape::Star) {
-            continue;
-        }
-        let pose = env.debris_pose(i);
-        let mut bb = [f32::INFINITY, f32::INFINITY, f32::NEG_INFINITY, f32::NEG_INFINITY];
-        for k in 0..10 {
-            let r = if k % 2 == 0 { 0.156 } else { 0.078 };
-            let a = pose.angle_rad + std::f32::consts::FRAC_PI_2 + std::f32::consts::PI * k as f32 / 5.0;
-            let (px, py) = ((pose.xy[0] + r * a.cos() + view_half) * s, (view_half - pose.xy[1] - r * a.sin()) * s);
-            bb = [bb[0].min(px), bb[1].min(py), bb[2].max(px), bb[3].max(py)];
-        }
-        b.bbox_xyxy_px = bb.map(|v| v.clamp(0.0, size as f32));
-    }
-    gt
+    env.object_boxes(size)
 }
 
 fn score(s: &mut Survey, det: &[ObjectBox], gt: &[virl_envs::ObjectBox], size: u32, tag: &str) {
