@@ -12,7 +12,7 @@ use virl::{
     DetectionFailure, FrameStatus, ObjectBox, ObjectClass, PixelDetector, PixelDetectorConfig, TrackingDetector,
     VirlError,
 };
-use virl_envs::{Colour, DebrisShape, Embodiment, EnvConfig, Expert, ExpertConfig, Layout, SweepToGoalEnv, Variant};
+use virl_envs::{Colour, Embodiment, EnvConfig, Expert, ExpertConfig, Layout, SweepToGoalEnv, Variant};
 
 fn iou(a: [f32; 4], b: [f32; 4]) -> f32 {
     let iw = (a[2].min(b[2]) - a[0].max(b[0])).max(0.0);
