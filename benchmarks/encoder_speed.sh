@@ -18,14 +18,17 @@ EXTRA=${EXTRA:-}
 cargo build --release -q -p virl --example encoder_speed
 bin=${CARGO_TARGET_DIR:-target}/release/examples/encoder_speed
 echo "# $(uptime)" >&2
+cfg=$(mktemp)
+trap 'rm -f "$cfg"' EXIT
 for preset in $PRESETS; do
+  "$bin" --preset "$preset" --print-config > "$cfg"
   for n in $THREADS; do
     # shellcheck disable=SC2086
     candle=$(RAYON_NUM_THREADS=$n "$bin" --preset "$preset" --iters "$ITERS" $EXTRA)
     echo "$candle"
     params=$(echo "$candle" | "$PYTHON" -c 'import json, sys; print(json.load(sys.stdin)["params"])')
     # shellcheck disable=SC2086
-    "$PYTHON" benchmarks/encoder_speed_torch.py --preset "$preset" --iters "$ITERS" --threads "$n" \
+    "$PYTHON" benchmarks/encoder_speed_torch.py --config "$cfg" --preset "$preset" --iters "$ITERS" --threads "$n" \
       --expect-params "$params" $EXTRA
   done
 done

@@ -1,7 +1,8 @@
 """The VIRL model of virl/src in plain torch eager, timed like virl/examples/encoder_speed.rs.
 
-Same architecture, shapes and parameter count as the candle model of a preset (`paper`,
-`small`, `tiny` in virl/src/config.rs), same synthetic frames (agent, 3 debris, goal), same
+Same architecture, shapes and parameter count as the candle model of a VirlConfig (`--config`:
+the JSON that `virl/examples/encoder_speed.rs --preset NAME --print-config` prints for a preset of
+virl/src/config.rs), same synthetic frames (agent, 3 debris, goal), same
 measurements: (a) inference, embeddings of a batch of frames; (b) one pretraining step
 (forward, backward, torch.optim.Adam with coupled weight decay, like virl::Adam) on the preset's
 batch. Warm-up 1 iteration, then the median of K. Prints one JSON line.
@@ -16,8 +17,9 @@ batch. Warm-up 1 iteration, then the median of K. Prints one JSON line.
     3x3 conv, sigmoid; MSE to the target average-pooled to the decoder's size.
   - TCC: deterministic regression_mse over all ordered pairs of videos (virl/src/tcc.rs).
 
-Usage: .venv/bin/python benchmarks/encoder_speed_torch.py --preset small --frames 64 --iters 5 \
-           --threads 2 [--expect-params N]
+Usage: cargo run --release -p virl --example encoder_speed -- --preset small --print-config > small.json
+       .venv/bin/python benchmarks/encoder_speed_torch.py --config small.json --preset small \
+           --frames 64 --iters 5 --threads 2 [--expect-params N]
 """
 
 import argparse
@@ -30,60 +32,30 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-# virl/src/config.rs
-PRESETS = {
-    "paper": dict(
-        image=112,
-        stem=64,
-        widths=[64, 128, 256, 512],
-        blocks=[2, 2, 2, 2],
-        layers=2,
-        heads=4,
-        head_dim=128,
-        emb=512,
-        target=28,
-        channels=[128, 64],
-        lambda_rec=1.0,
-        batch_videos=4,
-        frames_per_video=40,
-        lr=1e-5,
-        wd=1e-4,
-    ),
-    "small": dict(
-        image=64,
-        stem=16,
-        widths=[16, 32, 64, 128],
-        blocks=[1, 1, 1, 1],
-        layers=2,
-        heads=2,
-        head_dim=32,
-        emb=32,
-        target=16,
-        channels=[32, 16],
-        lambda_rec=1.0,
-        batch_videos=4,
-        frames_per_video=8,
-        lr=1e-4,
-        wd=1e-4,
-    ),
-    "tiny": dict(
-        image=32,
-        stem=4,
-        widths=[4, 8, 8, 16],
-        blocks=[1, 1, 1, 1],
-        layers=1,
-        heads=2,
-        head_dim=4,
-        emb=8,
-        target=8,
-        channels=[8],
-        lambda_rec=1.0,
-        batch_videos=2,
-        frames_per_video=4,
-        lr=1e-3,
-        wd=0.0,
-    ),
-}
+
+def model_params(cfg: dict) -> dict:
+    """The knobs this script uses, read from a VirlConfig JSON (virl/src/config.rs)."""
+    if cfg["graph"]["edge_dim"] != 1 or not cfg["graph"]["concat"] or not cfg["graph"]["root_weight"]:
+        raise SystemExit("only edge_dim 1 with concatenated heads and a root weight is modelled here")
+    return dict(
+        image=cfg["image_size_px"],
+        stem=cfg["resnet"]["stem_width"],
+        widths=cfg["resnet"]["widths"],
+        blocks=cfg["resnet"]["blocks"],
+        layers=cfg["graph"]["layers"],
+        heads=cfg["graph"]["heads"],
+        head_dim=cfg["graph"]["head_dim"],
+        emb=cfg["graph"]["embedding_dim"],
+        target=cfg["decoder"]["target_size_px"],
+        channels=cfg["decoder"]["channels"],
+        lambda_rec=cfg["lambda_rec"],
+        batch_videos=cfg["pretrain"]["batch_videos"],
+        frames_per_video=cfg["pretrain"]["frames_per_video"],
+        lr=cfg["pretrain"]["learning_rate"],
+        wd=cfg["pretrain"]["weight_decay"],
+    )
+
+
 OBJECTS = 5  # agent, 3 debris, goal
 EDGE_DIM = 1
 
@@ -323,7 +295,8 @@ def peak_rss_mib():
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--preset", default="small", choices=sorted(PRESETS))
+    ap.add_argument("--config", required=True, help="VirlConfig JSON file (encoder_speed --print-config)")
+    ap.add_argument("--preset", default="custom", help="label for the output")
     ap.add_argument("--frames", type=int, default=64, help="inference batch (frames)")
     ap.add_argument("--iters", type=int, default=5, help="timed iterations after 1 warm-up")
     ap.add_argument("--train-iters", type=int, help="timed training steps (default: --iters)")
@@ -336,7 +309,8 @@ def main():
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     torch.manual_seed(0)
-    p = PRESETS[a.preset]
+    with open(a.config) as f:
+        p = model_params(json.load(f))
     size = p["image"]
     model = Model(p).eval()  # eval: BatchNorm uses (frozen) running statistics
     params = sum(t.numel() for t in model.parameters())

@@ -10,7 +10,8 @@
 //! Options: `--preset small|paper|tiny` (small), `--frames N` inference batch (64), `--iters K`
 //! timed iterations after one warm-up, median reported (5), `--train-iters K` (default: `--iters`),
 //! `--batch-videos B` / `--frames-per-video T` (default: the preset's pretraining batch),
-//! `--no-train` / `--no-infer`.
+//! `--no-train` / `--no-infer`, `--print-config` (print the preset's `VirlConfig` JSON and exit: the
+//! model `benchmarks/encoder_speed_torch.py --config` builds).
 //!
 //! Threads: candle's CPU backend parallelises matrix products (gemm) and a few kernels (softmax,
 //! its own conv2d) over rayon's global pool with `candle_core::utils::get_num_threads()`
@@ -62,6 +63,7 @@ struct Args {
     frames_per_video: Option<usize>,
     infer: bool,
     train: bool,
+    print_config: bool,
 }
 
 fn parse_args() -> Result<Args, String> {
@@ -74,6 +76,7 @@ fn parse_args() -> Result<Args, String> {
         frames_per_video: None,
         infer: true,
         train: true,
+        print_config: false,
     };
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
@@ -97,6 +100,7 @@ fn parse_args() -> Result<Args, String> {
             "--frames-per-video" => a.frames_per_video = Some(number("--frames-per-video")?),
             "--no-infer" => a.infer = false,
             "--no-train" => a.train = false,
+            "--print-config" => a.print_config = true,
             other => return Err(format!("unknown argument {other}")),
         }
     }
@@ -137,6 +141,10 @@ fn round(v: f64, digits: i32) -> f64 {
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args = parse_args()?;
     let cfg = VirlConfig::preset(&args.preset)?;
+    if args.print_config {
+        println!("{}", serde_json::to_string(&cfg)?);
+        return Ok(());
+    }
     let dev = Device::Cpu;
     let size = cfg.image_size_px;
     let ckpt = Checkpoint::init_seeded(&cfg, &dev, 0)?;
