@@ -210,7 +210,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let b = args.batch_videos.unwrap_or(cfg.pretrain.batch_videos);
         let t = args.frames_per_video.unwrap_or(cfg.pretrain.frames_per_video);
         let iters = args.train_iters.unwrap_or(args.iters);
-        // video v has 60 + 10 v frames; t frames spread evenly over it, as pretrain_step does
+        // video v has 60 + 10 v frames; t frames spread evenly over it
         let lens: Vec<usize> = (0..b).map(|v| 60 + 10 * v).collect();
         let steps: Vec<Vec<usize>> = lens
             .iter()
