@@ -33,8 +33,10 @@ import torch.nn.functional as F
 from torch import nn
 
 
-def model_params(cfg: dict) -> dict:
-    """The knobs this script uses, read from a VirlConfig JSON (virl/src/config.rs)."""
+def model_params(doc: dict) -> dict:
+    """The knobs this script uses, read from encoder_speed's `--print-config` JSON: the preset's
+    VirlConfig (virl/src/methods/virl.rs) and TrainSchedule (virl/src/training/schedule.rs)."""
+    cfg, schedule = doc["config"], doc["schedule"]
     if cfg["graph"]["edge_dim"] != 1 or not cfg["graph"]["concat"] or not cfg["graph"]["root_weight"]:
         raise SystemExit("only edge_dim 1 with concatenated heads and a root weight is modelled here")
     return dict(
@@ -48,11 +50,11 @@ def model_params(cfg: dict) -> dict:
         emb=cfg["graph"]["embedding_dim"],
         target=cfg["decoder"]["target_size_px"],
         channels=cfg["decoder"]["channels"],
-        lambda_rec=cfg["lambda_rec"],
-        batch_videos=cfg["pretrain"]["batch_videos"],
-        frames_per_video=cfg["pretrain"]["frames_per_video"],
-        lr=cfg["pretrain"]["learning_rate"],
-        wd=cfg["pretrain"]["weight_decay"],
+        lambda_rec=cfg["objective"]["reconstruction_weight"],
+        batch_videos=schedule["batch_videos"],
+        frames_per_video=cfg["objective"]["sampler"]["frames_per_video"],
+        lr=schedule["learning_rate"],
+        wd=schedule["weight_decay"],
     )
 
 
@@ -295,7 +297,7 @@ def peak_rss_mib():
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--config", required=True, help="VirlConfig JSON file (encoder_speed --print-config)")
+    ap.add_argument("--config", required=True, help="config + schedule JSON file (encoder_speed --print-config)")
     ap.add_argument("--preset", default="custom", help="label for the output")
     ap.add_argument("--frames", type=int, default=64, help="inference batch (frames)")
     ap.add_argument("--iters", type=int, default=5, help="timed iterations after 1 warm-up")

@@ -78,6 +78,7 @@ fn virl_class_of(e: &virl::VirlError) -> &'static str {
         V::InvalidConfig(_) | V::UnknownPreset { .. } => CONFIG,
         V::Io { .. }
         | V::Encoder(_)
+        | V::NotApplicable(_)
         | V::CheckpointCorrupt { .. }
         | V::CheckpointMissingTensor { .. }
         | V::CheckpointUnexpectedTensor { .. }

@@ -1,12 +1,12 @@
-//! `virl._native.RewardModel`: a learned VIRL reward (Rust `virl::EnvReward`), shared by the
-//! environments it is attached to.
+//! `virl._native.RewardModel`: a learned reward of any method (Rust `virl::EnvReward`), shared by
+//! the environments it is attached to.
 
 use std::sync::{Arc, Mutex};
 
 use numpy::{PyArray2, PyReadonlyArray4, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::{PyAnyMethods, PyDict, PyList};
-use virl::{EnvReward, ObjectBox, ObjectClass, RewardModel};
+use virl::{EnvReward, MethodName, ObjectBox, ObjectClass, RewardModel};
 
 use crate::error::{VirlErr, VirlResult};
 
@@ -66,11 +66,22 @@ fn read_boxes(d: &Bound<'_, PyAny>, k: usize) -> VirlResult<Vec<ObjectBox>> {
 #[pymethods]
 impl PyRewardModel {
     /// Loads `encoder` (a folder with `encoder.safetensors` and `reward.json`, or
-    /// `builtin:NAME`), with missed-detection injection `missed_detection_p` drawn from `seed`.
+    /// `builtin:NAME`), with missed-detection injection `missed_detection_p` drawn from `seed`;
+    /// `method` refuses an encoder of another method.
     #[new]
-    #[pyo3(signature = (encoder, missed_detection_p=0.0, seed=0))]
-    fn new(py: Python<'_>, encoder: &str, missed_detection_p: f64, seed: u64) -> VirlResult<Self> {
-        let mut model = py.detach(|| RewardModel::open(encoder))?;
+    #[pyo3(signature = (encoder, missed_detection_p=0.0, seed=0, method=None))]
+    fn new(
+        py: Python<'_>,
+        encoder: &str,
+        missed_detection_p: f64,
+        seed: u64,
+        method: Option<&str>,
+    ) -> VirlResult<Self> {
+        let method: Option<MethodName> = method.map(str::parse).transpose()?;
+        let mut model = py.detach(|| match method {
+            Some(m) => RewardModel::open_method(encoder, m),
+            None => RewardModel::open(encoder),
+        })?;
         model.set_missed_detection(missed_detection_p, seed)?;
         Ok(Self { inner: Arc::new(Mutex::new(EnvReward::new(model))), source: encoder.to_string() })
     }
@@ -135,6 +146,11 @@ impl PyRewardModel {
     #[getter]
     fn render_size_px(&self) -> VirlResult<u32> {
         Ok(lock(&self.inner)?.render_size_px())
+    }
+    /// The encoder's method (`virl`, `xirl`, ...).
+    #[getter]
+    fn method(&self) -> VirlResult<String> {
+        Ok(lock(&self.inner)?.model().method().to_string())
     }
     /// Length of an embedding.
     #[getter]

@@ -7,10 +7,10 @@ use crate::error::{EnvError, Result};
 use crate::layout::{self, EpisodeInit};
 use crate::observation;
 use crate::render::Renderer;
-use crate::rng::EnvRng;
 use crate::spec::EnvSpec;
 use crate::task::{self, TaskEval};
 use crate::world::{Command, Pose2, World};
+use crate::EnvRng;
 
 /// What one step returns.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -1,7 +1,7 @@
 //! Initial conditions of an episode: where the robot and debris start and what they look like.
 
 use crate::config::{Colour, DebrisShape, EnvConfig, Layout, Variant};
-use crate::rng::EnvRng;
+use crate::EnvRng;
 
 /// The robot's start pose in every layout (X-MAGICAL never moves it): (0, -0.6) facing the goal.
 pub const ROBOT_START_XY: [f32; 2] = [0.0, -0.6];

@@ -30,7 +30,6 @@ mod experts;
 mod layout;
 mod observation;
 mod render;
-mod rng;
 mod shape;
 mod spec;
 mod task;
@@ -46,7 +45,8 @@ pub use error::{EnvError, Result};
 pub use experts::{Expert, ExpertConfig};
 pub use layout::{DebrisInit, EpisodeInit};
 pub use render::Renderer;
-pub use rng::EnvRng;
 pub use spec::EnvSpec;
 pub use vec_env::{AutoReset, VecEnv, VecStepBuffers};
+/// The simulator's random stream: the workspace's portable PCG-64 ([`virl_rng::SeededRng`]).
+pub use virl_rng::SeededRng as EnvRng;
 pub use world::{Pose2, ARENA_HALF, DT, GOAL_XYXY, STEPS_PER_SECOND, SUBSTEPS};

@@ -21,10 +21,13 @@
 
 use std::time::Instant;
 
-use candle_core::{Device, Tensor};
+use candle_core::{DType, Device, Tensor};
+use candle_nn::VarBuilder;
 
 use virl::{
-    Adam, AdamParams, Checkpoint, FrameGraph, GraphBatch, Graphify, ObjectBox, ObjectClass, PretrainBatch, VirlConfig,
+    Adam, AdamParams, Checkpoint, FrameGraph, FrameRef, GraphBatch, Graphify, MethodConfig, MethodName,
+    MissedDetections, Model, ObjectBox, ObjectClass, Objective, Preset, SampledClips, TrainSchedule, VirlConfig,
+    VirlModel,
 };
 
 /// A grey frame with an agent pushing three debris towards a goal strip; `phase` in [0, 1].
@@ -140,15 +143,17 @@ fn round(v: f64, digits: i32) -> f64 {
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args = parse_args()?;
-    let cfg = VirlConfig::preset(&args.preset)?;
+    let preset: Preset = args.preset.parse()?;
+    let cfg = VirlConfig::preset(preset);
+    let schedule = TrainSchedule::preset(MethodName::Virl, preset);
     if args.print_config {
-        println!("{}", serde_json::to_string(&cfg)?);
+        println!("{}", serde_json::json!({ "config": cfg, "schedule": schedule }));
         return Ok(());
     }
     let dev = Device::Cpu;
     let size = cfg.image_size_px;
-    let ckpt = Checkpoint::init_seeded(&cfg, &dev, 0)?;
-    let model = ckpt.model()?;
+    let ckpt = Checkpoint::init_seeded(&MethodConfig::Virl(cfg.clone()), &dev, 0)?;
+    let model = VirlModel::new(&cfg, VarBuilder::from_varmap(&ckpt.varmap, DType::F32, &dev))?;
 
     // trainable parameters vs BatchNorm running statistics (torch's buffers)
     let (mut params, mut buffers, mut encoder_params) = (0usize, 0usize, 0usize);
@@ -189,7 +194,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let graphify_s = time(args.iters, || build(&mut graphify))?;
         let batch = build(&mut graphify)?;
         let embed_s = time(args.iters, || -> virl::Result<Tensor> {
-            let e = model.embed(&batch)?;
+            let e = model.encoder().forward(&batch)?;
             e.sum_all()?.to_scalar::<f32>()?; // the values exist
             Ok(e)
         })?;
@@ -207,8 +212,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
 
     if args.train {
-        let b = args.batch_videos.unwrap_or(cfg.pretrain.batch_videos);
-        let t = args.frames_per_video.unwrap_or(cfg.pretrain.frames_per_video);
+        let b = args.batch_videos.unwrap_or(schedule.batch_videos);
+        let t = args.frames_per_video.unwrap_or(cfg.objective.sampler.frames_per_video);
         let iters = args.train_iters.unwrap_or(args.iters);
         // video v has 60 + 10 v frames; t frames spread evenly over it
         let lens: Vec<usize> = (0..b).map(|v| 60 + 10 * v).collect();
@@ -216,30 +221,28 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .iter()
             .map(|&len| (0..t).map(|k| (k * (len - 1) / t.saturating_sub(1).max(1)).min(len - 1)).collect())
             .collect();
-        let build = |g: &mut Graphify| -> virl::Result<PretrainBatch> {
-            let mut frames = Vec::with_capacity(b);
-            for (v, idx) in steps.iter().enumerate() {
-                let video = idx
-                    .iter()
-                    .map(|&k| {
-                        let (f, bx) = scene(size, k as f32 / (lens[v] - 1) as f32);
-                        g.frame(&f, size, size, &bx)
-                    })
-                    .collect::<virl::Result<Vec<FrameGraph>>>()?;
-                frames.push(video);
-            }
-            PretrainBatch::new(&frames, &steps, &lens, &dev)
-        };
+        let scenes: Vec<(Vec<u8>, Vec<ObjectBox>)> = steps
+            .iter()
+            .enumerate()
+            .flat_map(|(v, idx)| idx.iter().map(move |&k| (v, k)))
+            .map(|(v, k)| scene(size, k as f32 / (lens[v] - 1) as f32))
+            .collect();
+        let frames: Vec<FrameRef> = scenes.iter().map(|(f, bx)| FrameRef { rgb_hw3: f, boxes: bx }).collect();
+        let clips = SampledClips { steps: steps.clone(), seq_lens: lens.clone() };
+        let objective = Objective::new(&cfg.objective)?;
         let start = Instant::now();
-        let batch = build(&mut graphify)?;
+        let graphs =
+            scenes.iter().map(|(f, bx)| graphify.frame(f, size, size, bx)).collect::<virl::Result<Vec<_>>>()?;
+        GraphBatch::new(&graphs, &dev)?;
         let graphify_s = start.elapsed().as_secs_f64();
-        let p = &cfg.pretrain;
-        let mut opt = Adam::new(&ckpt.varmap, AdamParams::new(p.learning_rate, p.weight_decay))?;
+        let mut opt = Adam::new(&ckpt.varmap, AdamParams::new(schedule.learning_rate, schedule.weight_decay))?;
+        let mut rng = virl_rng::SeededRng::seed(0);
         let (mut fwd, mut bwd, mut upd, mut total) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         let mut last_loss = f32::NAN;
         for i in 0..=iters {
             let t0 = Instant::now();
-            let loss = model.pretrain_loss(&batch)?;
+            let encoded = model.encode(&frames, &mut MissedDetections::none())?;
+            let loss = objective.loss(&encoded, &clips, &mut rng)?;
             let t1 = Instant::now();
             let grads = loss.total.backward()?;
             let t2 = Instant::now();

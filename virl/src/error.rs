@@ -43,6 +43,11 @@ pub enum VirlError {
         known: String,
     },
 
+    /// The method cannot take these frames by design (GraphIRL's fixed object count asked for
+    /// another count): the paper's "not applicable", reported as such by the tools.
+    #[error("not applicable: {0}")]
+    NotApplicable(String),
+
     /// Caller input has the wrong shape, length or value.
     #[error("invalid input: {0}")]
     InvalidInput(String),

@@ -6,31 +6,30 @@
 //! while reconstructing the non-agent objects. The reward is the negative distance to the mean
 //! last-frame embedding of the demonstrations.
 //!
-//! | step | type |
-//! |---|---|
-//! | frame + boxes -> masked node images, edge distances, target | [`Graphify`] -> [`FrameGraph`] |
-//! | graphs of any sizes -> padded batch | [`GraphBatch`], [`PretrainBatch`] |
-//! | node image -> feature (torchvision layout, frozen BN) | [`ResNet`] |
-//! | graph -> embedding | [`TransformerConv`], [`GraphTransformer`] |
-//! | the encoder phi_vg | [`VirlEncoder`] |
-//! | `L = L_tcc + lambda_rec L_rec` | [`VirlModel`], [`TccLoss`], [`Decoder`] |
-//! | config + parameters on disk | [`Checkpoint`] |
-//! | embeddings -> rewards | [`GoalReward`] |
-//! | pixels -> boxes (X-MAGICAL colours), fallback to the previous frame | [`PixelDetector`], [`TrackingDetector`] |
-//! | videos in memory, resized to the encoder | [`TrainVideo`], `load_videos` (feature `envs`) |
-//! | TCC + reconstruction pretraining, resumable | [`Pretrainer`], [`Adam`] |
-//! | encoder folder / built-in name -> rewards of frames | [`RewardModel`], `builtin_encoders` (feature `builtin-encoders`) |
-//! | rewards of simulator frames, batched | `EnvReward` (feature `envs`) |
-//! | flat-colour frame -> boxes (no annotations) | [`PixelDetector`], [`TrackingDetector`] |
+//! The crate holds VIRL and the paper's baselines behind one seam: a method is a featurizer (what
+//! it sees of a frame), an encoder and an objective (loss terms with their clip sampler); the
+//! trainer, checkpoints, reward, evaluation and the simulator's learned reward work on any
+//! [`MethodConfig`] through the [`Model`] trait.
+//!
+//! | stage | folder | types |
+//! |---|---|---|
+//! | boxes, frames, videos, datasets | `data/` | [`ObjectBox`], [`TrainVideo`], `load_videos`, `demo_dataset` (feature `envs`) |
+//! | pixels -> boxes (X-MAGICAL colours), fallback to the previous frame | `detection/` | [`PixelDetector`], [`TrackingDetector`] |
+//! | what a method sees | `featurize/` | [`Graphify`] -> [`FrameGraph`] -> [`GraphBatch`] (VIRL), [`frame_tensor`] (whole frames), [`MissedDetections`] |
+//! | layers | `nn/` | [`Conv2d`], [`ResNet`], [`TransformerConv`], [`GraphTransformer`], [`ObjectDecoder`] |
+//! | methods | `methods/` | [`MethodConfig`] -> `Box<dyn` [`Model`]`>`: [`VirlModel`], [`FrameModel`] (XIRL) |
+//! | losses and samplers | `objectives/` | [`Objective`], [`TccLoss`], [`ClipSampler`] |
+//! | pretraining, resumable | `training/` | [`Checkpoint`], [`Pretrainer`], [`TrainSchedule`], [`Adam`] |
+//! | embeddings -> rewards | `reward/` | [`GoalReward`], [`RewardModel`], `builtin_encoders`, `EnvReward` (feature `envs`) |
+//! | reward quality | `evaluation/` | [`stats`] |
 //!
 //! ```
 //! use candle_core::Device;
-//! use virl::{Checkpoint, GoalReward, GraphBatch, Graphify, ObjectBox, ObjectClass, RewardForm, VirlConfig};
+//! use virl::{Checkpoint, FrameRef, GoalReward, MethodConfig, MethodName, MissedDetections, ObjectBox, ObjectClass, Preset, RewardForm};
 //!
-//! let cfg = VirlConfig::tiny(); // 32 x 32 frames
+//! let cfg = MethodConfig::preset(MethodName::Virl, Preset::Tiny); // 32 x 32 frames
 //! let ckpt = Checkpoint::init(&cfg, &Device::Cpu)?;
 //! let model = ckpt.model()?;
-//! let mut graphify = Graphify::new(0.0, 0)?;
 //! let frame_at = |x: f32| {
 //!     let frame = vec![128u8; 32 * 32 * 3]; // u8 (h, w, 3)
 //!     let boxes = vec![
@@ -40,11 +39,9 @@
 //!     ];
 //!     (frame, boxes)
 //! };
-//! let graphs = [0.0, 16.0]
-//!     .iter()
-//!     .map(|&x| { let (f, b) = frame_at(x); graphify.frame(&f, 32, 32, &b) })
-//!     .collect::<virl::Result<Vec<_>>>()?;
-//! let emb = model.embed(&GraphBatch::new(&graphs, &Device::Cpu)?)?; // (2, 8)
+//! let (start, end) = (frame_at(0.0), frame_at(16.0));
+//! let frames = [&start, &end].map(|(f, b)| FrameRef { rgb_hw3: f, boxes: b });
+//! let emb = model.embed(&frames, &mut MissedDetections::none())?; // (2, 8)
 //! let reward = GoalReward::fit(&emb.narrow(0, 0, 1)?, &emb.narrow(0, 1, 1)?, RewardForm::Squared)?;
 //! let r = reward.rewards(&emb)?;
 //! assert!((r[0] + 1.0).abs() < 1e-5 && r[1] == 0.0);
@@ -53,67 +50,45 @@
 //!
 //! [candle]: https://crates.io/crates/candle-core
 #![warn(missing_docs)]
-mod adam;
-#[cfg(feature = "builtin-encoders")]
-pub mod builtin_encoders;
-mod checkpoint;
-mod config;
-mod conv2d;
-mod decoder;
-#[cfg(feature = "envs")]
-pub mod demo_dataset;
-mod detector;
-mod encoder;
-#[cfg(feature = "envs")]
-mod env_reward;
+mod atomic_write;
+pub mod data;
+pub mod detection;
 mod error;
-pub mod frame_resize;
-mod frozen_batch_norm;
-mod graph_batch;
-mod graph_transformer;
-mod graphify;
-mod model;
-mod object_box;
-mod pretrain;
-mod pretrain_batch;
-mod resnet;
-mod reward;
-mod reward_model;
-mod seed;
-pub mod stats;
-mod tcc;
-mod transformer_conv;
-mod video_set;
+pub mod evaluation;
+pub mod featurize;
+pub mod methods;
+pub mod nn;
+pub mod objectives;
+pub mod reward;
+pub mod training;
 
-pub use adam::{Adam, AdamParams};
-pub use checkpoint::Checkpoint;
-pub use config::{
-    DecoderConfig, GraphTransformerConfig, PretrainConfig, ResNetConfig, TccConfig, TccVariant, VirlConfig,
-    PRESET_NAMES,
-};
-pub use conv2d::Conv2d;
-pub use decoder::Decoder;
-pub use detector::{
+#[cfg(feature = "envs")]
+pub use data::{demo_dataset, load_videos, VideoFilter};
+pub use data::{frame_resize, name_key, ObjectBox, ObjectClass, TrainVideo};
+pub use detection::{
     ColourPair, Connectivity, DetectionFailure, FrameStatus, PixelDetector, PixelDetectorConfig, Rgb, TrackedBoxes,
     TrackingDetector, TrackingStats,
 };
-pub use encoder::VirlEncoder;
-#[cfg(feature = "envs")]
-pub use env_reward::{object_box, EnvReward};
 pub use error::{Result, VirlError};
-pub use frozen_batch_norm::FrozenBatchNorm2d;
-pub use graph_batch::GraphBatch;
-pub use graph_transformer::GraphTransformer;
-pub use graphify::{FrameGraph, Graphify};
-pub use model::{PretrainLoss, VirlModel};
-pub use object_box::{ObjectBox, ObjectClass};
-pub use pretrain::{sample_frame_indices, PretrainOptions, Pretrainer, StepLog};
-pub use pretrain_batch::PretrainBatch;
-pub use resnet::ResNet;
-pub use reward::{GoalReward, RewardForm};
-pub use reward_model::{RewardModel, TrainedOn};
-pub use tcc::TccLoss;
-pub use transformer_conv::{TransformerConv, TransformerConvConfig};
+pub use evaluation::stats;
+pub use featurize::{frame_tensor, FrameGraph, GraphBatch, Graphify, MissedDetections};
+pub use methods::{
+    Encoded, FrameMethodConfig, FrameModel, FrameRef, MethodConfig, MethodName, Model, Preset, VirlConfig, VirlEncoder,
+    VirlModel,
+};
+pub use nn::{
+    Conv2d, FrozenBatchNorm2d, GraphTransformer, GraphTransformerConfig, ObjectDecoder, ObjectDecoderConfig, ResNet,
+    ResNetConfig, TransformerConv, TransformerConvConfig,
+};
+pub use objectives::{
+    AlignmentLoss, ClipSampler, LossTerms, Objective, ObjectiveConfig, SampledClips, SamplerKind, TccConfig, TccLoss,
+    TccVariant,
+};
+#[cfg(feature = "builtin-encoders")]
+pub use reward::builtin_encoders;
 #[cfg(feature = "envs")]
-pub use video_set::{load_videos, VideoFilter};
-pub use video_set::{name_key, TrainVideo};
+pub use reward::{object_box, EnvReward};
+pub use reward::{GoalReward, RewardForm, RewardModel, TrainedOn};
+#[cfg(feature = "envs")]
+pub use training::{pretrain, PretrainSpec};
+pub use training::{Adam, AdamParams, Checkpoint, PretrainOptions, Pretrainer, StepLog, TrainSchedule};

@@ -9,10 +9,17 @@ use candle_core::{DType, Device, Module};
 use candle_nn::VarBuilder;
 use safetensors::tensor::TensorView;
 use safetensors::{Dtype, SafeTensors};
-use virl::{Checkpoint, GraphBatch, ResNet, ResNetConfig, VirlConfig, VirlError};
+use virl::{
+    Checkpoint, FrameRef, MethodConfig, MethodName, MissedDetections, Preset, ResNet, ResNetConfig, VirlConfig,
+    VirlError,
+};
+
+fn tiny() -> MethodConfig {
+    MethodConfig::preset(MethodName::Virl, Preset::Tiny)
+}
 
 fn saved(dir: &Path) -> (Checkpoint, PathBuf) {
-    let ckpt = Checkpoint::init(&VirlConfig::tiny(), &Device::Cpu).unwrap();
+    let ckpt = Checkpoint::init(&tiny(), &Device::Cpu).unwrap();
     let path = dir.join("model.safetensors");
     ckpt.save(&path).unwrap();
     (ckpt, path)
@@ -50,24 +57,27 @@ fn save_then_load_restores_config_and_every_tensor_bit_for_bit() {
         }
     }
     // the same embeddings from both models
-    let graphs = GraphBatch::new(&common::graphs(32, &[0.0, 0.5], 2), &Device::Cpu).unwrap();
-    let ea = ckpt.model().unwrap().embed(&graphs).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
-    let eb = back.model().unwrap().embed(&graphs).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
-    assert_eq!(ea, eb);
+    let scenes = [common::scene(32, 0.0, 2), common::scene(32, 0.5, 2)];
+    let frames: Vec<FrameRef> = scenes.iter().map(|(f, b)| FrameRef { rgb_hw3: f, boxes: b }).collect();
+    let embed = |c: &Checkpoint| {
+        let e = c.model().unwrap().embed(&frames, &mut MissedDetections::none()).unwrap();
+        e.flatten_all().unwrap().to_vec1::<f32>().unwrap()
+    };
+    assert_eq!(embed(&ckpt), embed(&back));
 }
 
 #[test]
 fn save_replaces_atomically_and_leaves_no_temporary_file() {
     let dir = tempfile::tempdir().unwrap();
     let (_, path) = saved(dir.path());
-    let mut other_cfg = VirlConfig::tiny();
-    other_cfg.lambda_rec = 0.5;
+    let mut other_cfg = tiny();
+    other_cfg.objective_mut().reconstruction_weight = 0.5;
     Checkpoint::init(&other_cfg, &Device::Cpu).unwrap().save(&path).unwrap();
-    assert_eq!(Checkpoint::read_config(&path).unwrap().lambda_rec, 0.5);
+    assert_eq!(Checkpoint::read_config(&path).unwrap().objective().reconstruction_weight, 0.5);
     let names: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
     assert_eq!(names, vec![std::ffi::OsString::from("model.safetensors")]);
     // a save into a missing folder fails with an i/o error and writes nothing
-    let ckpt = Checkpoint::init(&VirlConfig::tiny(), &Device::Cpu).unwrap();
+    let ckpt = Checkpoint::init(&tiny(), &Device::Cpu).unwrap();
     let bad = dir.path().join("missing/model.safetensors");
     assert!(matches!(ckpt.save(&bad), Err(VirlError::Io { .. })));
     assert!(!bad.exists());
@@ -186,9 +196,9 @@ fn torchvision_resnet_weights_import_into_the_encoder() {
     let weights = dir.path().join("resnet.safetensors");
     std::fs::write(&weights, safetensors::serialize(views, None).unwrap()).unwrap();
 
-    let mut cfg = VirlConfig::tiny();
+    let mut cfg = VirlConfig::preset(Preset::Tiny);
     cfg.resnet = resnet.clone();
-    let ckpt = Checkpoint::init(&cfg, &Device::Cpu).unwrap();
+    let ckpt = Checkpoint::init(&MethodConfig::Virl(cfg), &Device::Cpu).unwrap();
     ckpt.load_pretrained_resnet(&weights).unwrap();
     let vb = VarBuilder::from_varmap(&ckpt.varmap, DType::F32, &Device::Cpu);
     let net = ResNet::new(&resnet, vb.pp("encoder").pp("resnet")).unwrap();
@@ -199,13 +209,13 @@ fn torchvision_resnet_weights_import_into_the_encoder() {
     assert!(err < 1e-4, "{err}");
 
     // a ResNet of another size does not fit: a typed shape error
-    let ckpt = Checkpoint::init(&VirlConfig::tiny(), &Device::Cpu).unwrap();
+    let ckpt = Checkpoint::init(&tiny(), &Device::Cpu).unwrap();
     assert!(matches!(ckpt.load_pretrained_resnet(&weights), Err(VirlError::CheckpointShapeMismatch { .. })));
 }
 
 #[test]
 fn seeded_init_is_reproducible_and_seed_dependent() {
-    let cfg = VirlConfig::tiny();
+    let cfg = tiny();
     let flat = |c: &Checkpoint| -> Vec<(String, Vec<f32>)> {
         let data = c.varmap.data().lock().unwrap();
         let mut v: Vec<_> = data

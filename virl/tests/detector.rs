@@ -6,13 +6,12 @@
 //! the ground-truth objects found with IoU >= 0.5. `cargo test -p virl --test detector --
 //! --nocapture` prints the table.
 
-use rand::{RngExt, SeedableRng};
-use rand_pcg::Pcg64;
 use virl::{
     DetectionFailure, FrameStatus, ObjectBox, ObjectClass, PixelDetector, PixelDetectorConfig, TrackingDetector,
     VirlError,
 };
 use virl_envs::{Colour, Embodiment, EnvConfig, Expert, ExpertConfig, Layout, SweepToGoalEnv, Variant};
+use virl_rng::SeededRng;
 
 fn iou(a: [f32; 4], b: [f32; 4]) -> f32 {
     let iw = (a[2].min(b[2]) - a[0].max(b[0])).max(0.0);
@@ -158,7 +157,7 @@ fn episode(s: &mut Survey, det: &PixelDetector, cfg: EnvConfig, seed: u64, size:
     let mut env = SweepToGoalEnv::new(cfg).expect("env");
     env.reset(Some(seed));
     let mut expert = Expert::new(ExpertConfig { seed, ..ExpertConfig::default() });
-    let mut rng = Pcg64::seed_from_u64(seed ^ 0x5eed);
+    let mut rng = SeededRng::seed(seed ^ 0x5eed);
     let mut action = vec![0.0f32; env.spec().action_dim];
     let mut frame = vec![0u8; (size * size * 3) as usize];
     let mut tracker = TrackingDetector::new(det.clone()).with_expected_debris(env.spec().num_debris);
@@ -173,8 +172,8 @@ fn episode(s: &mut Survey, det: &PixelDetector, cfg: EnvConfig, seed: u64, size:
             break;
         }
         expert.act(&env, &mut action);
-        if rng.random::<f32>() < 0.3 {
-            action.iter_mut().for_each(|a| *a = rng.random_range(-1.0f32..1.0));
+        if rng.unit_f32() < 0.3 {
+            action.iter_mut().for_each(|a| *a = rng.uniform(-1.0, 1.0));
         }
         env.step(&action).expect("step");
     }
@@ -491,14 +490,14 @@ fn the_tracker_falls_back_to_the_last_accepted_frame() {
 #[test]
 fn any_bytes_give_boxes_inside_the_frame_and_never_panic() {
     let det = PixelDetector::default();
-    let mut rng = Pcg64::seed_from_u64(3);
+    let mut rng = SeededRng::seed(3);
     let palette = [FLOOR, ROBOT, PUPIL, RED.0, RED.1, BLUE.0, GOAL_RED, [0, 0, 0]];
     for _ in 0..200 {
-        let (h, w) = (rng.random_range(1..24usize), rng.random_range(1..24usize));
-        let px: Vec<u8> = if rng.random::<bool>() {
-            (0..h * w * 3).map(|_| rng.random()).collect()
+        let (h, w) = (1 + rng.below(23), 1 + rng.below(23));
+        let px: Vec<u8> = if rng.below(2) == 1 {
+            (0..h * w * 3).map(|_| rng.below(256) as u8).collect()
         } else {
-            (0..h * w).flat_map(|_| palette[rng.random_range(0..palette.len())]).collect()
+            (0..h * w).flat_map(|_| palette[rng.below(palette.len())]).collect()
         };
         for b in det.detect(&px, h, w).expect("detect") {
             let [x0, y0, x1, y1] = b.bbox_xyxy_px;

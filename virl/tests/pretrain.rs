@@ -1,13 +1,23 @@
-//! The encoder and the pretraining loss on synthetic pushing videos.
+//! VIRL's encoder and its pretraining objective on synthetic pushing videos.
 
 mod common;
 
-use candle_core::Device;
-use candle_nn::Optimizer;
-use virl::{Checkpoint, GraphBatch, PretrainBatch, VirlConfig, VirlError};
+use candle_core::{DType, Device};
+use candle_nn::{Optimizer, VarBuilder};
+use virl::{
+    Checkpoint, Encoded, FrameRef, GraphBatch, MethodConfig, MissedDetections, Model, Objective, Preset, SampledClips,
+    VirlConfig, VirlError, VirlModel,
+};
+use virl_rng::SeededRng;
 
-fn tiny() -> Checkpoint {
-    Checkpoint::init(&VirlConfig::tiny(), &Device::Cpu).unwrap()
+fn tiny_with(cfg: VirlConfig) -> (Checkpoint, VirlModel) {
+    let ckpt = Checkpoint::init(&MethodConfig::Virl(cfg.clone()), &Device::Cpu).unwrap();
+    let model = VirlModel::new(&cfg, VarBuilder::from_varmap(&ckpt.varmap, DType::F32, &Device::Cpu)).unwrap();
+    (ckpt, model)
+}
+
+fn tiny() -> (Checkpoint, VirlModel) {
+    tiny_with(VirlConfig::preset(Preset::Tiny))
 }
 
 fn to_vec(t: &candle_core::Tensor) -> Vec<f32> {
@@ -16,15 +26,15 @@ fn to_vec(t: &candle_core::Tensor) -> Vec<f32> {
 
 #[test]
 fn graphs_with_different_object_counts_embed_independently_of_their_batch() {
-    let ckpt = tiny();
-    let model = ckpt.model().unwrap();
+    let (_ckpt, model) = tiny();
+    let model = model.encoder();
     let one = common::graphs(32, &[0.3], 1); // 3 objects
     let three = common::graphs(32, &[0.6], 3); // 5 objects
-    let alone = model.embed(&GraphBatch::new(&one, &Device::Cpu).unwrap()).unwrap();
+    let alone = model.forward(&GraphBatch::new(&one, &Device::Cpu).unwrap()).unwrap();
     assert_eq!(alone.dims(), &[1, 8]);
     let both = GraphBatch::new(&[one, three].concat(), &Device::Cpu).unwrap();
     assert_eq!(both.num_nodes, vec![3, 5]);
-    let together = model.embed(&both).unwrap();
+    let together = model.forward(&both).unwrap();
     assert_eq!(together.dims(), &[2, 8]);
     let (a, b) = (to_vec(&alone), to_vec(&together.get(0).unwrap()));
     for (x, y) in a.iter().zip(&b) {
@@ -34,38 +44,52 @@ fn graphs_with_different_object_counts_embed_independently_of_their_batch() {
 
 #[test]
 fn frames_of_the_wrong_size_are_rejected() {
-    let model = tiny().model().unwrap();
+    let (_ckpt, model) = tiny();
     let g = GraphBatch::new(&common::graphs(16, &[0.0], 1), &Device::Cpu).unwrap();
-    assert!(matches!(model.embed(&g), Err(VirlError::InvalidInput(_))));
+    assert!(matches!(model.encoder().forward(&g), Err(VirlError::InvalidInput(_))));
+    let (f, b) = common::scene(16, 0.0, 1);
+    let frames = [FrameRef { rgb_hw3: &f, boxes: &b }];
+    assert!(matches!(model.embed(&frames, &mut MissedDetections::none()), Err(VirlError::InvalidInput(_))));
 }
 
-fn batch() -> PretrainBatch {
+/// A frame and its boxes.
+type Scene = (Vec<u8>, Vec<virl::ObjectBox>);
+
+/// 3 videos of different lengths, 4 sampled frames each, debris counts 1, 2, 1: the scenes and
+/// their clips.
+fn batch() -> (Vec<Scene>, SampledClips) {
     // 3 videos of different lengths, 4 sampled frames each, debris counts 1, 2, 1
     let lens = [10usize, 14, 8];
     let steps: Vec<Vec<usize>> = vec![vec![0, 3, 6, 9], vec![1, 5, 9, 13], vec![0, 2, 5, 7]];
-    let frames: Vec<_> = steps
+    let scenes = steps
         .iter()
         .zip(lens)
         .zip([1usize, 2, 1])
-        .map(|((s, len), debris)| {
-            let phases: Vec<f32> = s.iter().map(|&k| k as f32 / (len - 1) as f32).collect();
-            common::graphs(32, &phases, debris)
-        })
+        .flat_map(|((s, len), debris)| s.iter().map(move |&k| common::scene(32, k as f32 / (len - 1) as f32, debris)))
         .collect();
-    PretrainBatch::new(&frames, &steps, &lens, &Device::Cpu).unwrap()
+    (scenes, SampledClips { steps, seq_lens: lens.to_vec() })
+}
+
+fn refs(scenes: &[Scene]) -> Vec<FrameRef<'_>> {
+    scenes.iter().map(|(f, b)| FrameRef { rgb_hw3: f, boxes: b }).collect()
+}
+
+fn loss_of(model: &VirlModel, objective: &Objective) -> virl::LossTerms {
+    let (scenes, clips) = batch();
+    let encoded: Encoded = model.encode(&refs(&scenes), &mut MissedDetections::none()).unwrap();
+    objective.loss(&encoded, &clips, &mut SeededRng::seed(0)).unwrap()
 }
 
 #[test]
 fn the_loss_is_tcc_plus_weighted_reconstruction_and_reaches_every_part() {
-    let mut cfg = VirlConfig::tiny();
-    cfg.lambda_rec = 0.25;
-    let ckpt = Checkpoint::init(&cfg, &Device::Cpu).unwrap();
-    let loss = ckpt.model().unwrap().pretrain_loss(&batch()).unwrap();
-    let (total, tcc, rec) = (
-        loss.total.to_scalar::<f32>().unwrap(),
-        loss.tcc.to_scalar::<f32>().unwrap(),
-        loss.rec.to_scalar::<f32>().unwrap(),
-    );
+    let mut cfg = VirlConfig::preset(Preset::Tiny);
+    cfg.objective.reconstruction_weight = 0.25;
+    let (ckpt, model) = tiny_with(cfg.clone());
+    let objective = Objective::new(&cfg.objective).unwrap();
+    assert_eq!(objective.term_names(), vec!["tcc", "rec"]);
+    let loss = loss_of(&model, &objective);
+    let term = |k: usize| loss.terms[k].1.to_scalar::<f32>().unwrap();
+    let (total, tcc, rec) = (loss.total.to_scalar::<f32>().unwrap(), term(0), term(1));
     assert!((total - (tcc + 0.25 * rec)).abs() < 1e-6, "{total} vs {tcc} + 0.25 * {rec}");
     assert!(tcc > 0.0 && rec > 0.0);
     let grads = loss.total.backward().unwrap();
@@ -90,42 +114,45 @@ fn the_loss_is_tcc_plus_weighted_reconstruction_and_reaches_every_part() {
 
 #[test]
 fn a_few_adam_steps_lower_the_pretraining_loss() {
-    let ckpt = tiny();
-    let model = ckpt.model().unwrap();
-    let batch = batch();
+    let (ckpt, model) = tiny();
+    let objective = Objective::new(&VirlConfig::preset(Preset::Tiny).objective).unwrap();
     let mut opt = candle_nn::AdamW::new_lr(ckpt.varmap.all_vars(), 3e-3).unwrap();
-    let first = model.pretrain_loss(&batch).unwrap().total.to_scalar::<f32>().unwrap();
+    let first = loss_of(&model, &objective).total.to_scalar::<f32>().unwrap();
     for _ in 0..15 {
-        let loss = model.pretrain_loss(&batch).unwrap();
+        let loss = loss_of(&model, &objective);
         opt.backward_step(&loss.total).unwrap();
     }
-    let last = model.pretrain_loss(&batch).unwrap().total.to_scalar::<f32>().unwrap();
+    let last = loss_of(&model, &objective).total.to_scalar::<f32>().unwrap();
     assert!(last < first, "loss {first} -> {last}");
 }
 
 #[test]
-fn inconsistent_pretrain_batches_are_rejected() {
-    let g = common::graphs(32, &[0.0, 0.5], 1);
-    let dev = Device::Cpu;
-    let bad_len = PretrainBatch::new(&[g.clone(), g.clone()], &[vec![0, 1], vec![0, 9]], &[5, 5], &dev);
-    assert!(matches!(bad_len, Err(VirlError::InvalidInput(_))));
-    let ragged = PretrainBatch::new(&[g.clone(), g[..1].to_vec()], &[vec![0, 1], vec![0]], &[5, 5], &dev);
-    assert!(matches!(ragged, Err(VirlError::InvalidInput(_))));
-    let one_video = PretrainBatch::new(&[g], &[vec![0, 1]], &[5], &dev).unwrap();
-    let model = tiny().model().unwrap();
-    assert!(matches!(model.pretrain_loss(&one_video), Err(VirlError::InvalidInput(_))));
+fn inconsistent_clips_are_rejected() {
+    let bad_len = SampledClips { steps: vec![vec![0, 1], vec![0, 9]], seq_lens: vec![5, 5] };
+    assert!(matches!(bad_len.dims(), Err(VirlError::InvalidInput(_))));
+    let ragged = SampledClips { steps: vec![vec![0, 1], vec![0]], seq_lens: vec![5, 5] };
+    assert!(matches!(ragged.dims(), Err(VirlError::InvalidInput(_))));
+    // TCC needs two videos; embeddings must match the clips
+    let (_ckpt, model) = tiny();
+    let objective = Objective::new(&VirlConfig::preset(Preset::Tiny).objective).unwrap();
+    let scenes = [common::scene(32, 0.0, 1), common::scene(32, 0.5, 1)];
+    let encoded = model.encode(&refs(&scenes), &mut MissedDetections::none()).unwrap();
+    let mut rng = SeededRng::seed(0);
+    let one_video = SampledClips { steps: vec![vec![0, 1]], seq_lens: vec![5] };
+    assert!(matches!(objective.loss(&encoded, &one_video, &mut rng), Err(VirlError::InvalidInput(_))));
+    let three = SampledClips { steps: vec![vec![0, 1], vec![0, 1], vec![2, 3]], seq_lens: vec![5, 5, 5] };
+    assert!(matches!(objective.loss(&encoded, &three, &mut rng), Err(VirlError::InvalidInput(_))));
 }
 
 #[test]
 fn listing_the_objects_in_another_order_gives_the_same_embedding() {
     // the whole encoder (ResNet per node, graph transformer, mean pool) is permutation invariant
-    let model = tiny().model().unwrap();
+    let (_ckpt, model) = tiny();
     let (frame, boxes) = common::scene(32, 0.4, 2);
     let mut reversed = boxes.clone();
     reversed.reverse();
-    let mut g = virl::Graphify::new(0.0, 0).unwrap();
-    let graphs = vec![g.frame(&frame, 32, 32, &boxes).unwrap(), g.frame(&frame, 32, 32, &reversed).unwrap()];
-    let emb = model.embed(&GraphBatch::new(&graphs, &Device::Cpu).unwrap()).unwrap();
+    let frames = [FrameRef { rgb_hw3: &frame, boxes: &boxes }, FrameRef { rgb_hw3: &frame, boxes: &reversed }];
+    let emb = model.embed(&frames, &mut MissedDetections::none()).unwrap();
     let (a, b) = (to_vec(&emb.get(0).unwrap()), to_vec(&emb.get(1).unwrap()));
     for (x, y) in a.iter().zip(&b) {
         assert!((x - y).abs() < 1e-5, "{a:?} vs {b:?}");
@@ -134,12 +161,13 @@ fn listing_the_objects_in_another_order_gives_the_same_embedding() {
 
 #[test]
 fn goal_reward_from_encoded_demonstrations_scores_starts_near_minus_one_and_goals_zero() {
-    let model = tiny().model().unwrap();
+    let (_ckpt, model) = tiny();
+    let model = model.encoder();
     let dev = Device::Cpu;
-    let first = GraphBatch::new(&common::graphs(32, &[0.0, 0.05, 0.1], 1), &dev).unwrap();
-    let last = GraphBatch::new(&common::graphs(32, &[1.0, 0.95, 0.9], 1), &dev).unwrap();
-    let reward = model.goal_reward(&first, &last, virl::RewardForm::Squared).unwrap();
-    let r_first = reward.rewards(&model.embed(&first).unwrap()).unwrap();
+    let first = model.forward(&GraphBatch::new(&common::graphs(32, &[0.0, 0.05, 0.1], 1), &dev).unwrap()).unwrap();
+    let last = model.forward(&GraphBatch::new(&common::graphs(32, &[1.0, 0.95, 0.9], 1), &dev).unwrap()).unwrap();
+    let reward = virl::GoalReward::fit(&first, &last, virl::RewardForm::Squared).unwrap();
+    let r_first = reward.rewards(&first).unwrap();
     let mean: f32 = r_first.iter().sum::<f32>() / 3.0;
     assert!((mean + 1.0).abs() < 1e-5, "{r_first:?}");
     // the goal itself is the mean of the last embeddings: reward 0 there
@@ -149,14 +177,12 @@ fn goal_reward_from_encoded_demonstrations_scores_starts_near_minus_one_and_goal
 
 #[test]
 fn the_paper_preset_builds_and_embeds_a_112_px_frame_to_512_dims() {
-    let cfg = VirlConfig::paper();
-    let ckpt = Checkpoint::init(&cfg, &Device::Cpu).unwrap();
-    let model = ckpt.model().unwrap();
-    let graphs = GraphBatch::new(&common::graphs(112, &[0.5], 1), &Device::Cpu).unwrap();
-    let emb = model.embed(&graphs).unwrap();
-    assert_eq!(emb.dims(), &[1, 512]);
-    let recon = model.decoder().forward(&emb).unwrap();
-    assert_eq!(recon.dims(), &[1, 3, 28, 28]);
+    let (ckpt, model) = tiny_with(VirlConfig::preset(Preset::Paper));
+    let (f, b) = common::scene(112, 0.5, 1);
+    let encoded = model.encode(&[FrameRef { rgb_hw3: &f, boxes: &b }], &mut MissedDetections::none()).unwrap();
+    assert_eq!(encoded.embeddings.dims(), &[1, 512]);
+    let (recon, target) = encoded.reconstruction.unwrap();
+    assert_eq!((recon.dims(), target.dims()), (&[1, 3, 28, 28][..], &[1, 3, 28, 28][..]));
     // ResNet-18 without fc: 11,176,512 parameters, plus 9,600 running statistics
     let data = ckpt.varmap.data().lock().unwrap();
     let resnet: usize =

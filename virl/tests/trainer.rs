@@ -1,12 +1,15 @@
-//! The pretraining loop on real simulator videos: an interrupted run resumes bit for bit, a
-//! folder never mixes two runs, the log follows the state, the encoder folder loads back, and the
-//! command-line tool trains, resumes and evaluates.
+//! The pretraining loop on real simulator videos, for every method: an interrupted run resumes
+//! bit for bit, a folder never mixes two runs, the log follows the state and the objective's
+//! terms, the encoder folder loads back, and the command-line tool trains, resumes and evaluates.
 
 use std::path::Path;
 use std::process::Command;
 
 use virl::demo_dataset::{generate, DemoSpec};
-use virl::{load_videos, PretrainOptions, Pretrainer, RewardModel, TrainVideo, VideoFilter, VirlConfig, VirlError};
+use virl::{
+    load_videos, MethodConfig, MethodName, Preset, PretrainOptions, Pretrainer, RewardModel, TrainSchedule, TrainVideo,
+    VideoFilter, VirlError,
+};
 use virl_envs::{Embodiment, Variant};
 
 fn dataset(dir: &Path) {
@@ -40,8 +43,14 @@ fn params(t: &Pretrainer) -> Vec<(String, Vec<f32>)> {
     v
 }
 
-fn opts(steps: usize) -> PretrainOptions {
-    PretrainOptions { steps, eval_every: 2, checkpoint_every: 1, ..PretrainOptions::default() }
+fn opts() -> PretrainOptions {
+    PretrainOptions { eval_every: 2, checkpoint_every: 1, ..PretrainOptions::default() }
+}
+
+/// A method's tiny model and a schedule of `steps` steps.
+fn tiny(method: MethodName, steps: usize) -> (MethodConfig, TrainSchedule) {
+    let schedule = TrainSchedule { steps, ..TrainSchedule::preset(method, Preset::Tiny) };
+    (MethodConfig::preset(method, Preset::Tiny), schedule)
 }
 
 #[test]
@@ -62,51 +71,68 @@ fn loading_filters_resizes_and_keeps_boxes_in_the_new_pixels() {
 }
 
 #[test]
-fn an_interrupted_run_resumes_bit_for_bit_and_refuses_another_run() {
+fn every_method_resumes_bit_for_bit_and_refuses_another_run() {
     let data = tempfile::tempdir().unwrap();
     dataset(data.path());
     let train = videos(data.path(), "train", &["shortstick", "longstick"]);
     let valid = videos(data.path(), "valid", &["shortstick", "longstick"]);
-    let cfg = VirlConfig::tiny();
+    for method in MethodName::ALL {
+        resumes_bit_for_bit(method, &train, &valid);
+    }
+}
+
+fn resumes_bit_for_bit(method: MethodName, train: &[TrainVideo], valid: &[TrainVideo]) {
+    let (cfg, four) = tiny(method, 4);
+    let (_, two) = tiny(method, 2);
 
     let straight = tempfile::tempdir().unwrap();
-    let mut a = Pretrainer::start(straight.path(), &cfg, 7, "data", None).unwrap();
-    a.run(&train, &valid, &opts(4), &mut |_| {}).unwrap();
+    let mut a = Pretrainer::start(straight.path(), &cfg, &four, 7, "data", None).unwrap();
+    a.run(train, valid, &opts(), &mut |_| {}).unwrap();
 
     let interrupted = tempfile::tempdir().unwrap();
-    let mut b = Pretrainer::start(interrupted.path(), &cfg, 7, "data", None).unwrap();
-    b.run(&train, &valid, &opts(2), &mut |_| {}).unwrap();
+    let mut b = Pretrainer::start(interrupted.path(), &cfg, &two, 7, "data", None).unwrap();
+    b.run(train, valid, &opts(), &mut |_| {}).unwrap();
     drop(b);
-    // a crashed run may have logged a step past its state: resuming drops that row
+    // the log's columns are the objective's terms
     let log = interrupted.path().join(Pretrainer::LOG_FILE);
+    let header = std::fs::read_to_string(&log).unwrap().lines().next().unwrap().to_string();
+    let terms = header.split(',').count() - 4;
+    assert!(header.starts_with("step,loss,") && header.ends_with(",valid_kendall_tau,seconds"), "{header}");
+    // a crashed run may have logged a step past its state: resuming drops that row
     let mut text = std::fs::read_to_string(&log).unwrap();
-    text.push_str("3,9,9,9,,1\n");
+    text.push_str(&format!("3,9{},,1\n", ",9".repeat(terms)));
     std::fs::write(&log, text).unwrap();
-    let mut b = Pretrainer::start(interrupted.path(), &cfg, 7, "data", None).unwrap();
+    let mut b = Pretrainer::start(interrupted.path(), &cfg, &four, 7, "data", None).unwrap();
     assert_eq!(b.step(), 2);
-    assert_eq!(std::fs::read_to_string(&log).unwrap().lines().count(), 3, "header + 2 steps");
-    b.run(&train, &valid, &opts(4), &mut |_| {}).unwrap();
-    assert_eq!(params(&a), params(&b), "resumed parameters differ from an uninterrupted run");
+    assert_eq!(std::fs::read_to_string(&log).unwrap().lines().count(), 3, "{method}: header + 2 steps");
+    b.run(train, valid, &opts(), &mut |_| {}).unwrap();
+    assert_eq!(params(&a), params(&b), "{method}: resumed parameters differ from an uninterrupted run");
     let rows_a = std::fs::read_to_string(straight.path().join(Pretrainer::LOG_FILE)).unwrap();
     let rows_b = std::fs::read_to_string(&log).unwrap();
     let losses = |t: &str| t.lines().skip(1).map(|l| l.split(',').nth(1).unwrap().to_string()).collect::<Vec<_>>();
     assert_eq!(losses(&rows_a), losses(&rows_b));
     assert_eq!(losses(&rows_a).len(), 4);
 
-    // another seed, data or config in the same folder is refused, and the folder is untouched
+    // another seed, data, schedule or method in the same folder is refused, the folder untouched
     let before = std::fs::read(interrupted.path().join(Pretrainer::STATE_FILE)).unwrap();
-    for (seed, tag, lr) in [(8, "data", 1e-3), (7, "other", 1e-3), (7, "data", 5e-4)] {
-        let mut c = cfg.clone();
-        c.pretrain.learning_rate = lr;
-        let err = Pretrainer::start(interrupted.path(), &c, seed, tag, None).unwrap_err();
-        assert!(err.to_string().contains("holds another run"), "{err}");
+    let other = MethodName::ALL.into_iter().find(|m| *m != method).unwrap();
+    let slower = TrainSchedule { learning_rate: four.learning_rate / 2.0, ..four.clone() };
+    let cases = [
+        (cfg.clone(), four.clone(), 8, "data", "seed 7, not 8"),
+        (cfg.clone(), four.clone(), 7, "other", "data \"data\", not \"other\""),
+        (cfg.clone(), slower, 7, "data", "another schedule"),
+        (MethodConfig::preset(other, Preset::Tiny), four.clone(), 7, "data", "method"),
+    ];
+    for (c, s, seed, tag, what) in cases {
+        let err = Pretrainer::start(interrupted.path(), &c, &s, seed, tag, None).unwrap_err();
+        assert!(err.to_string().contains("holds another run") && err.to_string().contains(what), "{method}: {err}");
     }
     assert_eq!(before, std::fs::read(interrupted.path().join(Pretrainer::STATE_FILE)).unwrap());
 
     // a truncated state file is a clear error, not a panic
     let state = interrupted.path().join(Pretrainer::STATE_FILE);
     std::fs::write(&state, &before[..before.len() / 2]).unwrap();
-    let err = Pretrainer::start(interrupted.path(), &cfg, 7, "data", None).unwrap_err();
+    let err = Pretrainer::start(interrupted.path(), &cfg, &four, 7, "data", None).unwrap_err();
     assert!(matches!(err, VirlError::CheckpointCorrupt { .. }), "{err}");
 }
 
@@ -116,8 +142,9 @@ fn the_encoder_folder_loads_back_and_scores_starts_near_minus_one() {
     dataset(data.path());
     let train = videos(data.path(), "train", &["shortstick", "longstick"]);
     let out = tempfile::tempdir().unwrap();
-    let mut t = Pretrainer::start(out.path(), &VirlConfig::tiny(), 1, "d", None).unwrap();
-    let fitted = t.run(&train, &[], &opts(2), &mut |_| {}).unwrap();
+    let (cfg, schedule) = tiny(MethodName::Virl, 2);
+    let mut t = Pretrainer::start(out.path(), &cfg, &schedule, 1, "d", None).unwrap();
+    let fitted = t.run(&train, &[], &opts(), &mut |_| {}).unwrap();
     let mut loaded = RewardModel::load(out.path()).unwrap();
     assert_eq!(loaded.reward, fitted.reward);
     // by construction of the scale: the training starts average -1, their ends are near the goal
@@ -156,73 +183,102 @@ fn virl_cmd(args: &[&str]) -> (bool, String, String) {
 }
 
 #[test]
-fn the_command_line_trains_resumes_and_evaluates() {
+fn the_command_line_trains_resumes_and_evaluates_every_method() {
     let data = tempfile::tempdir().unwrap();
     dataset(data.path());
     let d = data.path().to_str().unwrap();
-    let out = tempfile::tempdir().unwrap();
-    let o = out.path().to_str().unwrap();
-    let base = ["pretrain", "--data", d, "--holdout", "gripper", "--preset", "tiny", "--out", o, "--eval-every", "2"];
-    let (ok, stdout, stderr) = virl_cmd(&[&base[..], &["--steps", "2"]].concat());
-    assert!(ok, "{stderr}");
-    let s: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
-    assert_eq!(s["steps"], 2);
-    assert_eq!(s["embodiments"], serde_json::json!(["shortstick", "longstick"]));
-    assert!(s["valid_kendall_tau"].as_f64().is_some());
-    let (ok, stdout, stderr) = virl_cmd(&[&base[..], &["--steps", "3"]].concat());
-    assert!(ok, "{stderr}");
-    let s: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
-    assert_eq!(s["resumed_at"], 2, "a longer --steps continues the run");
+    for method in MethodName::ALL {
+        let out = tempfile::tempdir().unwrap();
+        let o = out.path().to_str().unwrap();
+        let m = method.as_str();
+        let base = [
+            "pretrain",
+            "--data",
+            d,
+            "--method",
+            m,
+            "--holdout",
+            "gripper",
+            "--preset",
+            "tiny",
+            "--out",
+            o,
+            "--eval-every",
+            "2",
+        ];
+        let (ok, stdout, stderr) = virl_cmd(&[&base[..], &["--steps", "2"]].concat());
+        assert!(ok, "{m}: {stderr}");
+        let s: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+        assert_eq!((s["steps"].as_u64(), s["method"].as_str()), (Some(2), Some(m)));
+        assert_eq!(s["embodiments"], serde_json::json!(["shortstick", "longstick"]));
+        assert!(s["valid_kendall_tau"].as_f64().is_some());
+        let (ok, stdout, stderr) = virl_cmd(&[&base[..], &["--steps", "3"]].concat());
+        assert!(ok, "{stderr}");
+        let s: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+        assert_eq!(s["resumed_at"], 2, "{m}: a longer --steps continues the run");
 
-    let (ok, stdout, stderr) = virl_cmd(&[
-        "eval-reward",
-        "--encoder",
-        o,
-        "--data",
-        d,
-        "--embodiments",
-        "gripper",
-        "--json",
-        "--random-rollouts",
-        "1",
-        "--rollout-debris",
-        "1",
-    ]);
-    assert!(ok, "{stderr}");
-    let e: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
-    assert_eq!(e["videos"], 3);
-    for key in ["kendall_tau", "spearman_reward_time", "last_above_first"] {
-        let v = e[key].as_f64().unwrap_or_else(|| panic!("{key} missing: {e}"));
-        assert!((-1.0..=1.0).contains(&v), "{key} = {v}");
+        let (ok, stdout, stderr) = virl_cmd(&[
+            "eval-reward",
+            "--encoder",
+            o,
+            "--data",
+            d,
+            "--embodiments",
+            "gripper",
+            "--random-rollouts",
+            "1",
+            "--expert-rollouts",
+            "1",
+            "--partial-progress",
+            "1",
+            "--rollout-debris",
+            "1",
+        ]);
+        assert!(ok, "{m}: {stderr}");
+        let e: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+        assert_eq!((e["videos"].as_u64(), e["method"].as_str()), (Some(3), Some(m)));
+        for key in ["kendall_tau", "spearman_reward_time", "last_above_first"] {
+            let v = e[key].as_f64().unwrap_or_else(|| panic!("{key} missing: {e}"));
+            assert!((-1.0..=1.0).contains(&v), "{key} = {v}");
+        }
+        assert_eq!(e["env"], "gripper 1 debris (standard)");
+        assert_eq!(e["random_rollouts"]["episodes"], 1);
+        assert!(e["expert_rollouts"]["corr_reward_env_reward"].is_number(), "{e}");
+        // one layout, k = 0 and 1: the expert reaches both targets on one debris
+        let p = &e["partial_progress"];
+        assert_eq!((p["episodes"].as_u64(), p["reached_target"].as_u64()), (Some(2), Some(2)), "{p}");
+        assert_eq!(p["episodes_per_k"], serde_json::json!([1, 1]));
+
+        // a pure-Rust rollout scored by the encoder: the expert succeeds on one debris, and the
+        // env's return is reported beside the learned one
+        let (ok, stdout, stderr) = virl_cmd(&[
+            "rollout",
+            "--encoder",
+            o,
+            "--embodiment",
+            "shortstick",
+            "--debris",
+            "1",
+            "--episodes",
+            "2",
+            "--policy",
+            "expert",
+        ]);
+        assert!(ok, "{stderr}");
+        let r: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+        assert_eq!((r["episodes"].as_u64(), r["method"].as_str()), (Some(2), Some(m)));
+        assert_eq!(r["per_episode"].as_array().unwrap().len(), 2);
+        assert!(r["mean_final_eval_score"].as_f64().unwrap() > 0.9, "{r}");
+        assert!(r["mean_env_return"].as_f64().is_some() && r["mean_learned_return"].as_f64().is_some());
     }
-    assert!(e.get("corr_reward_score_random").is_some());
-    assert_eq!(e["random_rollout_env"], "gripper 1 debris");
-
-    // a pure-Rust rollout scored by the encoder: the expert ends with a higher reward than it
-    // starts with on this one-debris layout, and the env's return is reported beside it
-    let (ok, stdout, stderr) = virl_cmd(&[
-        "rollout",
-        "--encoder",
-        o,
-        "--embodiment",
-        "shortstick",
-        "--debris",
-        "1",
-        "--episodes",
-        "2",
-        "--policy",
-        "expert",
-    ]);
-    assert!(ok, "{stderr}");
-    let r: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
-    assert_eq!(r["episodes"], 2);
-    assert_eq!(r["per_episode"].as_array().unwrap().len(), 2);
-    assert!(r["mean_final_eval_score"].as_f64().unwrap() > 0.9, "{r}");
-    assert!(r["mean_env_return"].as_f64().is_some() && r["mean_learned_return"].as_f64().is_some());
-    let (ok, _, stderr) = virl_cmd(&["rollout", "--encoder", o, "--policy", "clever"]);
-    assert!(!ok && stderr.contains("clever"), "{stderr}");
 
     // bad arguments are clear errors
+    let o = tempfile::tempdir().unwrap();
+    let o = o.path().to_str().unwrap();
+    let (ok, _, stderr) = virl_cmd(&["rollout", "--policy", "clever"]);
+    assert!(!ok && stderr.contains("clever"), "{stderr}");
+    let (ok, _, stderr) = virl_cmd(&["pretrain", "--data", d, "--method", "sirl", "--out", o]);
+    assert!(!ok && stderr.contains("sirl") && stderr.contains("xirl"), "{stderr}");
     let (ok, _, stderr) = virl_cmd(&["pretrain", "--data", d, "--holdout", "robot", "--out", o]);
     assert!(!ok && stderr.contains("robot"), "{stderr}");
     let (ok, _, stderr) = virl_cmd(&["eval-reward", "--encoder", d, "--data", d]);

@@ -44,15 +44,17 @@ CONFIG_FIELDS = (
 
 
 #: ``reward=`` values beside the native reward kinds (``dense``, ``sparse``): ``"env"`` is the
-#: environment's own (dense) reward, ``"virl"`` the learned reward of an encoder.
-LEARNED_REWARD = "virl"
+#: environment's own (dense) reward; ``"learned"`` the learned reward of an encoder folder of any
+#: method (VIRL, XIRL, TCN, LIFS, GraphIRL); ``"virl"`` the same, refusing an encoder of another
+#: method.
+LEARNED_REWARDS = {"virl": "virl", "learned": None}
 ENV_REWARD = "env"
 
 
 def native_config(kwargs: dict[str, Any]) -> _native.EnvConfig:
     """The native config from a constructor's keywords (``None`` takes the Rust default)."""
     fields = {k: kwargs[k] for k in CONFIG_FIELDS}
-    if fields["reward"] in (ENV_REWARD, LEARNED_REWARD):
+    if fields["reward"] == ENV_REWARD or fields["reward"] in LEARNED_REWARDS:
         fields["reward"] = None  # the environment's default (dense) reward
     return _native.EnvConfig(**fields)
 
@@ -60,13 +62,17 @@ def native_config(kwargs: dict[str, Any]) -> _native.EnvConfig:
 def reward_model(
     config: _native.EnvConfig, reward: str | None, encoder: str | None, missed_detection_p: float
 ) -> _native.RewardModel | None:
-    """The learned reward for ``reward="virl"``: ``encoder`` (a folder or ``builtin:NAME``), by
-    default the built-in encoder that never saw this embodiment; None for any other reward."""
-    if reward != LEARNED_REWARD:
+    """The learned reward for ``reward="virl"`` or ``"learned"``: ``encoder`` (a folder or
+    ``builtin:NAME``), by default the built-in (VIRL) encoder that never saw this embodiment; None
+    for any other reward."""
+    if reward not in LEARNED_REWARDS:
         if encoder is not None:
-            raise ConfigError(f'encoder={encoder!r} is only used with reward="virl" (reward is {reward!r})')
+            raise ConfigError(
+                f'encoder={encoder!r} is only used with reward="virl" or "learned" (reward is {reward!r})'
+            )
         return None
-    return _native.RewardModel(encoder or f"builtin:{config.embodiment}", missed_detection_p)
+    method = LEARNED_REWARDS[reward]
+    return _native.RewardModel(encoder or f"builtin:{config.embodiment}", missed_detection_p, method=method)
 
 
 class SweepToGoalEnv(gym.Env[ObsType, np.ndarray], EzPickle):
@@ -84,18 +90,18 @@ class SweepToGoalEnv(gym.Env[ObsType, np.ndarray], EzPickle):
         frame_size: side of the rendered frames in pixels (observations and ``render()``).
         render_mode: ``None`` or ``"rgb_array"``.
         with_boxes: add ``info["object_boxes"]``, the ground-truth boxes of the current frame.
-        reward: ``"env"`` (default: the environment's dense reward), ``"dense"``, ``"sparse"``, or
-            ``"virl"``: the learned reward of the frame after each step, computed in Rust by the
-            encoder with the simulator's boxes (the environment's reward is then in
-            ``info["env_reward"]``).
-        encoder: with ``reward="virl"``, an encoder folder (``virl pretrain --out``) or
-            ``"builtin:NAME"``; default ``"builtin:<embodiment>"``, the built-in encoder that never
-            saw this embodiment (cross-embodiment, as in the paper).
-        missed_detection_p: with ``reward="virl"``, the chance that each object's crop is zeroed
+        reward: ``"env"`` (default: the environment's dense reward), ``"dense"``, ``"sparse"``,
+            ``"learned"``: the learned reward of the frame after each step, computed in Rust by an
+            encoder of any method with the simulator's boxes (the environment's reward is then in
+            ``info["env_reward"]``), or ``"virl"``: the same, for a VIRL encoder only.
+        encoder: with a learned reward, an encoder folder (``virl pretrain --out``, any
+            ``--method``) or ``"builtin:NAME"``; default ``"builtin:<embodiment>"``, the built-in
+            VIRL encoder that never saw this embodiment (cross-embodiment, as in the paper).
+        missed_detection_p: with a learned reward, the chance that each object's crop is zeroed
             (the paper's missed-detection ablation).
 
     ``info`` always carries ``eval_score`` (fraction of counted debris entirely in the goal) and
-    ``is_success`` (score 1), and with ``reward="virl"`` after a step ``env_reward``. Pickling
+    ``is_success`` (score 1), and with a learned reward after a step ``env_reward``. Pickling
     rebuilds the environment from its arguments.
     """
 

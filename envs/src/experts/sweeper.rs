@@ -3,8 +3,8 @@
 use super::controller::{bearing, drive_to, segment_clear, turn_towards, wrap};
 use crate::config::Embodiment;
 use crate::env::SweepToGoalEnv;
-use crate::rng::EnvRng;
 use crate::world::Pose2;
+use crate::EnvRng;
 use serde::{Deserialize, Serialize};
 
 /// How an expert varies its demonstrations.

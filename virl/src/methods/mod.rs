@@ -1,0 +1,14 @@
+//! Reward-learning methods behind one seam: a [`MethodConfig`] builds a [`Model`] (featurizer +
+//! encoder + optional decoder) whose [`crate::Objective`] the trainer optimises.
+
+mod frame_method;
+mod method_config;
+mod model;
+mod virl;
+mod virl_encoder;
+
+pub use frame_method::{FrameMethodConfig, FrameModel};
+pub use method_config::{MethodConfig, MethodName, Preset};
+pub use model::{Encoded, FrameRef, Model};
+pub use virl::{VirlConfig, VirlModel};
+pub use virl_encoder::VirlEncoder;

@@ -1,0 +1,430 @@
+//! [`ResNet`]: torchvision's ResNet (BasicBlock variant) with frozen BatchNorm.
+//!
+//! Parameter names are exactly those of torchvision's `state_dict()`: `conv1.weight`,
+//! `bn1.{weight,bias,running_mean,running_var}`, `layer1.0.conv1.weight`,
+//! `layer2.0.downsample.0.weight`, `layer2.0.downsample.1.running_var`, ..., `fc.{weight,bias}`
+//! (only when [`ResNetConfig::num_classes`] is set). A torchvision ResNet-18 saved with
+//! `safetensors.torch.save_file(model.state_dict(), path)` therefore loads unchanged
+//! (`num_batches_tracked` is ignored).
+//!
+//! ```
+//! use candle_core::{DType, Device, Module, Tensor};
+//! use candle_nn::VarBuilder;
+//! use virl::{ResNet, ResNetConfig};
+//!
+//! let cfg = ResNetConfig { stem_width: 4, widths: vec![4, 8], blocks: vec![1, 1], num_classes: None };
+//! let net = ResNet::new(&cfg, VarBuilder::zeros(DType::F32, &Device::Cpu)).unwrap();
+//! let x = Tensor::zeros((2, 3, 32, 32), DType::F32, &Device::Cpu).unwrap();
+//! assert_eq!(net.forward(&x).unwrap().dims(), &[2, 8]);
+//! ```
+
+use candle_core::{Module, Tensor, D};
+use candle_nn::{Linear, VarBuilder};
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Result, VirlError};
+use crate::nn::Conv2d;
+use crate::nn::FrozenBatchNorm2d;
+
+/// A ResNet in torchvision's layout (`conv1`, `bn1`, `layer{1..}.{block}.conv1`, ...) built
+/// from torchvision's `BasicBlock`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ResNetConfig {
+    /// Output channels of the 7x7/2 stem convolution (torchvision: 64).
+    pub stem_width: usize,
+    /// Output channels of each stage (torchvision ResNet-18: 64, 128, 256, 512).
+    pub widths: Vec<usize>,
+    /// Basic blocks per stage (ResNet-18: 2, 2, 2, 2).
+    pub blocks: Vec<usize>,
+    /// Size of the final `fc` layer; `None` omits it and the network returns pooled features.
+    pub num_classes: Option<usize>,
+}
+
+impl ResNetConfig {
+    /// torchvision's ResNet-18 without its classifier.
+    pub fn resnet18() -> Self {
+        Self { stem_width: 64, widths: vec![64, 128, 256, 512], blocks: vec![2, 2, 2, 2], num_classes: None }
+    }
+
+    /// The same layout with one block per stage and the given widths (the CPU presets).
+    pub fn narrow(stem_width: usize, widths: Vec<usize>) -> Self {
+        let blocks = vec![1; widths.len()];
+        Self { stem_width, widths, blocks, num_classes: None }
+    }
+
+    /// This network with a linear head of `outputs` features (torchvision's `fc`).
+    pub fn with_head(mut self, outputs: usize) -> Self {
+        self.num_classes = Some(outputs);
+        self
+    }
+
+    /// Length of the feature vector the network returns (the last width, or `num_classes`).
+    pub fn feature_dim(&self) -> usize {
+        match self.num_classes {
+            Some(n) => n,
+            None => self.widths.last().copied().unwrap_or(self.stem_width),
+        }
+    }
+
+    /// Checks widths and blocks.
+    pub fn validate(&self) -> Result<()> {
+        if self.widths.is_empty() || self.widths.len() != self.blocks.len() {
+            return Err(VirlError::config(format!(
+                "resnet: widths ({}) and blocks ({}) must be non-empty and of equal length",
+                self.widths.len(),
+                self.blocks.len()
+            )));
+        }
+        if self.stem_width == 0 || self.widths.contains(&0) || self.blocks.contains(&0) {
+            return Err(VirlError::config("resnet: widths and blocks must be positive"));
+        }
+        if self.num_classes == Some(0) {
+            return Err(VirlError::config("resnet: num_classes must be positive"));
+        }
+        Ok(())
+    }
+}
+
+fn conv(c_in: usize, c_out: usize, k: usize, stride: usize, vb: VarBuilder) -> Result<Conv2d> {
+    Conv2d::new(c_in, c_out, k, stride, k / 2, false, vb)
+}
+
+/// torchvision's `BasicBlock`: two 3x3 convolutions and a residual, with an optional
+/// 1x1 strided `downsample` (keys `downsample.0`, `downsample.1`).
+#[derive(Debug, Clone)]
+struct BasicBlock {
+    conv1: Conv2d,
+    bn1: FrozenBatchNorm2d,
+    conv2: Conv2d,
+    bn2: FrozenBatchNorm2d,
+    downsample: Option<(Conv2d, FrozenBatchNorm2d)>,
+}
+
+impl BasicBlock {
+    fn new(c_in: usize, c_out: usize, stride: usize, vb: VarBuilder) -> Result<Self> {
+        let downsample = if stride != 1 || c_in != c_out {
+            let vbd = vb.pp("downsample");
+            let conv = conv(c_in, c_out, 1, stride, vbd.pp("0"))?;
+            Some((conv, FrozenBatchNorm2d::new(c_out, vbd.pp("1"))?))
+        } else {
+            None
+        };
+        Ok(Self {
+            conv1: conv(c_in, c_out, 3, stride, vb.pp("conv1"))?,
+            bn1: FrozenBatchNorm2d::new(c_out, vb.pp("bn1"))?,
+            conv2: conv(c_out, c_out, 3, 1, vb.pp("conv2"))?,
+            bn2: FrozenBatchNorm2d::new(c_out, vb.pp("bn2"))?,
+            downsample,
+        })
+    }
+}
+
+impl Module for BasicBlock {
+    fn forward(&self, xs: &Tensor) -> candle_core::Result<Tensor> {
+        let out = self.bn1.forward(&self.conv1.forward(xs)?)?.relu()?;
+        let out = self.bn2.forward(&self.conv2.forward(&out)?)?;
+        let identity = match &self.downsample {
+            Some((conv, bn)) => bn.forward(&conv.forward(xs)?)?,
+            None => xs.clone(),
+        };
+        (out + identity)?.relu()
+    }
+}
+
+/// torch's `MaxPool2d(3, 2, 1)` on the CPU: forward and backward in plain loops. The gradient
+/// of each output goes to the first maximum of its window in row-major order, as in torch.
+struct MaxPool3x3S2P1;
+
+/// Output size of the pool along one side.
+fn pool_out(size: usize) -> usize {
+    size.div_ceil(2)
+}
+
+/// Calls `f(out_index, in_index_of_window_max)` for every output of a contiguous
+/// `(n, c, h, w)` input.
+fn pool_argmax(x: &[f32], n_c: usize, h: usize, w: usize, mut f: impl FnMut(usize, usize, f32)) {
+    let (oh, ow) = (pool_out(h), pool_out(w));
+    for plane in 0..n_c {
+        let base = plane * h * w;
+        for oy in 0..oh {
+            let rows = (2 * oy).saturating_sub(1)..(2 * oy + 2).min(h);
+            for ox in 0..ow {
+                let cols = (2 * ox).saturating_sub(1)..(2 * ox + 2).min(w);
+                let mut best = (base + rows.start * w + cols.start, f32::NEG_INFINITY);
+                for r in rows.clone() {
+                    for c in cols.clone() {
+                        let i = base + r * w + c;
+                        if x[i] > best.1 || x[i].is_nan() {
+                            best = (i, x[i]);
+                        }
+                    }
+                }
+                f((plane * oh + oy) * ow + ox, best.0, best.1);
+            }
+        }
+    }
+}
+
+impl candle_core::CustomOp1 for MaxPool3x3S2P1 {
+    fn name(&self) -> &'static str {
+        "virl-max-pool-3x3-s2-p1"
+    }
+
+    fn cpu_fwd(
+        &self,
+        storage: &candle_core::CpuStorage,
+        layout: &candle_core::Layout,
+    ) -> candle_core::Result<(candle_core::CpuStorage, candle_core::Shape)> {
+        let candle_core::CpuStorage::F32(v) = storage else {
+            candle_core::bail!("max pool: f32 only");
+        };
+        let Some((a, b)) = layout.contiguous_offsets() else {
+            candle_core::bail!("max pool: contiguous input only");
+        };
+        let (n, c, h, w) = layout.shape().dims4()?;
+        let mut out = vec![0f32; n * c * pool_out(h) * pool_out(w)];
+        pool_argmax(&v[a..b], n * c, h, w, |o, _, m| out[o] = m);
+        let shape = candle_core::Shape::from((n, c, pool_out(h), pool_out(w)));
+        Ok((candle_core::CpuStorage::F32(out), shape))
+    }
+
+    fn bwd(&self, arg: &Tensor, _res: &Tensor, grad: &Tensor) -> candle_core::Result<Option<Tensor>> {
+        let (n, c, h, w) = arg.dims4()?;
+        let x = arg.flatten_all()?.to_vec1::<f32>()?;
+        let g = grad.flatten_all()?.to_vec1::<f32>()?;
+        let mut gx = vec![0f32; x.len()];
+        pool_argmax(&x, n * c, h, w, |o, i, _| gx[i] += g[o]);
+        Ok(Some(Tensor::from_vec(gx, (n, c, h, w), arg.device())?))
+    }
+}
+
+/// Max pooling with a 3x3 window, stride 2 and padding 1 (torch's `MaxPool2d(3, 2, 1)`).
+///
+/// candle 0.11 has no backward for a pool whose kernel differs from its stride, and its
+/// 2x2/2 backward scales the gradient by the window's coverage (1/4 for a unique maximum), so
+/// four shifted 2x2/2 pools give the right values but gradients 4x too small. On the CPU
+/// (f32) this is a custom op with torch's backward (all of a window's gradient to its first
+/// maximum); elsewhere the elementwise maximum of the nine stride-2 shifted views of the
+/// padded input, differentiated by candle (ties split the gradient evenly).
+pub(crate) fn max_pool_3x3_s2_p1(xs: &Tensor) -> candle_core::Result<Tensor> {
+    if xs.device().is_cpu() && xs.dtype() == candle_core::DType::F32 {
+        xs.contiguous()?.apply_op1(MaxPool3x3S2P1)
+    } else {
+        max_pool_by_views(xs)
+    }
+}
+
+/// The device-independent form of [`max_pool_3x3_s2_p1`].
+fn max_pool_by_views(xs: &Tensor) -> candle_core::Result<Tensor> {
+    // (n, c, h, w)
+    let (n, c, h, w) = xs.dims4()?;
+    let (out_h, out_w) = (pool_out(h), pool_out(w));
+    // Pad with -inf: one row/column before, enough after for 2 * out + 2 rows/columns.
+    let (hp, wp) = (2 * out_h + 2, 2 * out_w + 2);
+    let neg = |hh: usize, ww: usize| Tensor::full(f32::NEG_INFINITY, (n, c, hh, ww), xs.device())?.to_dtype(xs.dtype());
+    let xs = Tensor::cat(&[&neg(1, w)?, xs, &neg(hp - h - 1, w)?], 2)?;
+    let xs = Tensor::cat(&[&neg(hp, 1)?, &xs, &neg(hp, wp - w - 1)?], 3)?;
+    let mut out: Option<Tensor> = None;
+    for dy in 0..3 {
+        // (n, c, out_h, wp): padded rows dy, dy + 2, ...
+        let rows = xs.narrow(2, dy, 2 * out_h)?.reshape((n, c, out_h, 2, wp))?.narrow(3, 0, 1)?.squeeze(3)?;
+        for dx in 0..3 {
+            // (n, c, out_h, out_w): padded columns dx, dx + 2, ...
+            let view = rows.narrow(3, dx, 2 * out_w)?.reshape((n, c, out_h, out_w, 2))?.narrow(4, 0, 1)?.squeeze(4)?;
+            out = Some(match out {
+                None => view,
+                Some(acc) => acc.maximum(&view)?,
+            });
+        }
+    }
+    out.ok_or_else(|| candle_core::Error::Msg("unreachable: empty pool".into()))
+}
+
+/// A ResNet of basic blocks (two 3x3 convolutions and a residual) in torchvision's layout, BatchNorm frozen (eval mode).
+///
+/// Input `(n, 3, h, w)` (XIRL feeds pixels scaled to `[0, 1]`, no mean/std); output
+/// `(n, feature_dim)`: global-average-pooled features, or `fc` logits when configured.
+#[derive(Debug, Clone)]
+pub struct ResNet {
+    conv1: Conv2d,
+    bn1: FrozenBatchNorm2d,
+    layers: Vec<Vec<BasicBlock>>,
+    fc: Option<Linear>,
+}
+
+impl ResNet {
+    /// Builds the network, parameters under `vb` with torchvision's names.
+    pub fn new(cfg: &ResNetConfig, vb: VarBuilder) -> Result<Self> {
+        cfg.validate()?;
+        let conv1 = conv(3, cfg.stem_width, 7, 2, vb.pp("conv1"))?;
+        let bn1 = FrozenBatchNorm2d::new(cfg.stem_width, vb.pp("bn1"))?;
+        let mut c_in = cfg.stem_width;
+        let mut layers = Vec::with_capacity(cfg.widths.len());
+        for (i, (&width, &blocks)) in cfg.widths.iter().zip(&cfg.blocks).enumerate() {
+            let vbl = vb.pp(format!("layer{}", i + 1));
+            let stride = if i == 0 { 1 } else { 2 };
+            let mut layer = Vec::with_capacity(blocks);
+            for b in 0..blocks {
+                let s = if b == 0 { stride } else { 1 };
+                layer.push(BasicBlock::new(c_in, width, s, vbl.pp(b))?);
+                c_in = width;
+            }
+            layers.push(layer);
+        }
+        let fc = match cfg.num_classes {
+            Some(n) => Some(candle_nn::linear(c_in, n, vb.pp("fc"))?),
+            None => None,
+        };
+        Ok(Self { conv1, bn1, layers, fc })
+    }
+}
+
+impl Module for ResNet {
+    fn forward(&self, xs: &Tensor) -> candle_core::Result<Tensor> {
+        // (n, 3, h, w) -> (n, c0, h/2, w/2) -> pool -> (n, c0, h/4, w/4)
+        let mut xs = self.bn1.forward(&self.conv1.forward(xs)?)?.relu()?;
+        xs = max_pool_3x3_s2_p1(&xs)?;
+        for layer in &self.layers {
+            for block in layer {
+                xs = block.forward(&xs)?;
+            }
+        }
+        // (n, c, h', w') -> (n, c)
+        let xs = xs.mean(D::Minus1)?.mean(D::Minus1)?;
+        match &self.fc {
+            Some(fc) => fc.forward(&xs),
+            None => Ok(xs),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{DType, Device, Var};
+
+    /// Reference: the 3x3 window maximum computed pixel by pixel, torch's semantics.
+    fn naive_pool(x: &[f32], h: usize, w: usize) -> Vec<f32> {
+        let (oh, ow) = ((h - 1) / 2 + 1, (w - 1) / 2 + 1);
+        let mut out = vec![f32::NEG_INFINITY; oh * ow];
+        for oy in 0..oh {
+            for ox in 0..ow {
+                for ky in 0..3 {
+                    for kx in 0..3 {
+                        let (iy, ix) = ((2 * oy + ky) as isize - 1, (2 * ox + kx) as isize - 1);
+                        if iy >= 0 && ix >= 0 && (iy as usize) < h && (ix as usize) < w {
+                            let v = x[iy as usize * w + ix as usize];
+                            out[oy * ow + ox] = out[oy * ow + ox].max(v);
+                        }
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn stem_pool_matches_a_naive_3x3_stride_2_pool_for_even_and_odd_sizes() {
+        for (h, w) in [(8, 8), (7, 9), (5, 6), (1, 1), (2, 3)] {
+            let data: Vec<f32> = (0..h * w).map(|i| ((i * 37 % 23) as f32) - 11.0).collect();
+            let x = Tensor::from_vec(data.clone(), (1, 1, h, w), &Device::Cpu).unwrap();
+            for got in [max_pool_3x3_s2_p1(&x).unwrap(), max_pool_by_views(&x).unwrap()] {
+                let (oh, ow) = ((h - 1) / 2 + 1, (w - 1) / 2 + 1);
+                assert_eq!(got.dims(), &[1, 1, oh, ow], "{h}x{w}");
+                let got = got.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+                assert_eq!(got, naive_pool(&data, h, w), "{h}x{w}");
+            }
+        }
+    }
+
+    #[test]
+    fn gradient_flows_through_the_stem_pool_to_each_window_max_and_accumulates() {
+        // 4x4 input with distinct values: every output's gradient lands on its window's argmax.
+        let data: Vec<f32> = vec![
+            1., 9., 2., 3., //
+            4., 5., 6., 7., //
+            8., 0., 10., 11., //
+            12., 13., 14., 15.,
+        ];
+        let x = Var::from_vec(data, (1, 1, 4, 4), &Device::Cpu).unwrap();
+        for pool in [max_pool_3x3_s2_p1, max_pool_by_views] {
+            let y = pool(x.as_tensor()).unwrap();
+            // windows (rows, cols) (-1..1, -1..1) -> 9, (-1..1, 1..3) -> 9 again, (1..3, -1..1) -> 13,
+            // (1..3, 1..3) -> 15
+            assert_eq!(y.flatten_all().unwrap().to_vec1::<f32>().unwrap(), vec![9., 9., 13., 15.]);
+            let grads = y.sum_all().unwrap().backward().unwrap();
+            let g = grads.get(&x).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            // the 9 wins two windows, so its gradient accumulates to 2
+            let mut want = vec![0f32; 16];
+            want[1] = 2.0;
+            want[13] = 1.0;
+            want[15] = 1.0;
+            assert_eq!(g, want);
+        }
+    }
+
+    #[test]
+    fn tied_maxima_get_the_whole_gradient_once_like_torch() {
+        // all-zero input (a ReLU output): torch sends each window's gradient to its first
+        // element; the custom op must do the same, and the gradient must sum to the outputs
+        let x = Var::zeros((1, 1, 4, 4), DType::F32, &Device::Cpu).unwrap();
+        let y = max_pool_3x3_s2_p1(x.as_tensor()).unwrap();
+        let g = y.sum_all().unwrap().backward().unwrap();
+        let g = g.get(&x).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        // windows start at (0,0), (0,1), (1,0), (1,1)
+        let mut want = vec![0f32; 16];
+        want[0] = 1.0;
+        want[1] = 1.0;
+        want[4] = 1.0;
+        want[5] = 1.0;
+        assert_eq!(g, want);
+    }
+
+    #[test]
+    fn gradient_reaches_the_stem_conv_through_the_whole_network() {
+        let cfg = ResNetConfig { stem_width: 4, widths: vec![4, 8], blocks: vec![1, 1], num_classes: Some(3) };
+        let varmap = candle_nn::VarMap::new();
+        let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+        let net = ResNet::new(&cfg, vb).unwrap();
+        let x = Tensor::rand(0f32, 1f32, (2, 3, 16, 16), &Device::Cpu).unwrap();
+        let loss = net.forward(&x).unwrap().sqr().unwrap().sum_all().unwrap();
+        let grads = loss.backward().unwrap();
+        let data = varmap.data().lock().unwrap();
+        let conv1 = data.get("conv1.weight").unwrap();
+        let g = grads.get(conv1).expect("conv1 gets a gradient");
+        assert!(g.abs().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap() > 0.0);
+        // frozen statistics get none
+        assert!(grads.get(data.get("bn1.running_mean").unwrap()).is_none());
+        assert!(grads.get(data.get("bn1.running_var").unwrap()).is_none());
+        assert!(grads.get(data.get("bn1.weight").unwrap()).is_some());
+    }
+
+    #[test]
+    fn parameter_names_follow_torchvision() {
+        let varmap = candle_nn::VarMap::new();
+        let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+        let mut cfg = ResNetConfig::resnet18();
+        cfg.num_classes = Some(1000);
+        ResNet::new(&cfg, vb).unwrap();
+        let data = varmap.data().lock().unwrap();
+        // torchvision's resnet18 state_dict has 122 tensors with 20 num_batches_tracked.
+        assert_eq!(data.len(), 102);
+        for key in [
+            "conv1.weight",
+            "bn1.running_var",
+            "layer1.0.conv1.weight",
+            "layer1.1.bn2.bias",
+            "layer2.0.downsample.0.weight",
+            "layer4.0.downsample.1.running_mean",
+            "layer4.1.conv2.weight",
+            "fc.weight",
+            "fc.bias",
+        ] {
+            assert!(data.contains_key(key), "{key}");
+        }
+        assert!(!data.contains_key("layer1.0.downsample.0.weight"));
+        assert_eq!(data["layer3.0.conv1.weight"].dims(), &[256, 128, 3, 3]);
+    }
+}
