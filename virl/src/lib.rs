@@ -14,6 +14,7 @@
 //! | graph -> embedding | [`TransformerConv`], [`GraphTransformer`] |
 //! | the encoder phi_vg | [`VirlEncoder`] |
 //! | `L = L_tcc + lambda_rec L_rec` | [`VirlModel`], [`TccLoss`], [`Decoder`] |
+//! | baseline losses: TCN (time-contrastive), LIFS (same-time + reconstruction) | [`TcnLoss`], [`LifsLoss`], [`downsample_bilinear`] |
 //! | config + parameters on disk | [`Checkpoint`] |
 //! | embeddings -> rewards | [`GoalReward`] |
 //! | pixels -> boxes (X-MAGICAL colours), fallback to the previous frame | [`PixelDetector`], [`TrackingDetector`] |
@@ -54,6 +55,7 @@
 //! [candle]: https://crates.io/crates/candle-core
 #![warn(missing_docs)]
 mod adam;
+mod bilinear_resize;
 #[cfg(feature = "builtin-encoders")]
 pub mod builtin_encoders;
 mod checkpoint;
@@ -72,6 +74,7 @@ mod frozen_batch_norm;
 mod graph_batch;
 mod graph_transformer;
 mod graphify;
+mod lifs_loss;
 mod model;
 mod object_box;
 mod pretrain;
@@ -82,10 +85,12 @@ mod reward_model;
 mod seed;
 pub mod stats;
 mod tcc;
+mod tcn_loss;
 mod transformer_conv;
 mod video_set;
 
 pub use adam::{Adam, AdamParams};
+pub use bilinear_resize::downsample_bilinear;
 pub use checkpoint::Checkpoint;
 pub use config::{
     DecoderConfig, GraphTransformerConfig, PretrainConfig, ResNetConfig, TccConfig, TccVariant, VirlConfig,
@@ -105,6 +110,7 @@ pub use frozen_batch_norm::FrozenBatchNorm2d;
 pub use graph_batch::GraphBatch;
 pub use graph_transformer::GraphTransformer;
 pub use graphify::{FrameGraph, Graphify};
+pub use lifs_loss::{LifsConfig, LifsLoss};
 pub use model::{PretrainLoss, VirlModel};
 pub use object_box::{ObjectBox, ObjectClass};
 pub use pretrain::{sample_frame_indices, PretrainOptions, Pretrainer, StepLog};
@@ -113,6 +119,7 @@ pub use resnet::ResNet;
 pub use reward::{GoalReward, RewardForm};
 pub use reward_model::{RewardModel, TrainedOn};
 pub use tcc::TccLoss;
+pub use tcn_loss::{sample_pairs, TcnConfig, TcnLoss, TcnPairs};
 pub use transformer_conv::{TransformerConv, TransformerConvConfig};
 #[cfg(feature = "envs")]
 pub use video_set::{load_videos, VideoFilter};
