@@ -218,13 +218,47 @@ impl ResNet {
         };
         Ok(Self { conv1, bn1, layers, fc })
     }
+
+    /// The stem: `(n, 3, h, w)` -> conv 7x7/2, BN, ReLU -> `(n, c0, h/2, w/2)` -> max pool 3x3/2
+    /// -> `(n, c0, h/4, w/4)` (sizes rounded up).
+    fn stem(&self, xs: &Tensor) -> candle_core::Result<Tensor> {
+        max_pool_3x3_s2_p1(&self.bn1.forward(&self.conv1.forward(xs)?)?.relu()?)
+    }
+
+    /// Global average pool and optional `fc` of the last stage's output: `(n, c, h', w')` ->
+    /// `(n, feature_dim)`. `head(forward_stages(x).last())` equals `forward(x)`.
+    pub fn head(&self, last_stage: &Tensor) -> Result<Tensor> {
+        // (n, c, h', w') -> (n, c)
+        let xs = last_stage.mean(D::Minus1)?.mean(D::Minus1)?;
+        Ok(match &self.fc {
+            Some(fc) => fc.forward(&xs)?,
+            None => xs,
+        })
+    }
+
+    /// The intermediate feature maps, for decoders with skip connections: element 0 is the stem
+    /// output (after the max pool) `(n, stem_width, h/4, w/4)`, element `k >= 1` is stage `k`'s
+    /// output (torchvision's `layer{k}`) `(n, widths[k-1], h/2^(k+1), w/2^(k+1))` (each stride-2
+    /// stage rounds up: 112 px gives 28, 28, 14, 7, 4 for ResNet-18). `forward` is
+    /// [`ResNet::head`] of the last element.
+    pub fn forward_stages(&self, xs: &Tensor) -> Result<Vec<Tensor>> {
+        let mut out = Vec::with_capacity(self.layers.len() + 1);
+        let mut xs = self.stem(xs)?;
+        out.push(xs.clone());
+        for layer in &self.layers {
+            for block in layer {
+                xs = block.forward(&xs)?;
+            }
+            out.push(xs.clone());
+        }
+        Ok(out)
+    }
 }
 
 impl Module for ResNet {
     fn forward(&self, xs: &Tensor) -> candle_core::Result<Tensor> {
-        // (n, 3, h, w) -> (n, c0, h/2, w/2) -> pool -> (n, c0, h/4, w/4)
-        let mut xs = self.bn1.forward(&self.conv1.forward(xs)?)?.relu()?;
-        xs = max_pool_3x3_s2_p1(&xs)?;
+        // (n, 3, h, w) -> (n, c0, h/4, w/4)
+        let mut xs = self.stem(xs)?;
         for layer in &self.layers {
             for block in layer {
                 xs = block.forward(&xs)?;
@@ -338,6 +372,21 @@ mod tests {
         assert!(grads.get(data.get("bn1.running_mean").unwrap()).is_none());
         assert!(grads.get(data.get("bn1.running_var").unwrap()).is_none());
         assert!(grads.get(data.get("bn1.weight").unwrap()).is_some());
+    }
+
+    #[test]
+    fn head_of_the_last_stage_is_forward_and_stages_have_the_documented_shapes() {
+        let cfg = ResNetConfig { stem_width: 4, widths: vec![4, 8, 12], blocks: vec![1, 1, 1], num_classes: Some(5) };
+        let varmap = candle_nn::VarMap::new();
+        let net = ResNet::new(&cfg, VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu)).unwrap();
+        let x = Tensor::rand(0f32, 1f32, (2, 3, 36, 36), &Device::Cpu).unwrap();
+        let stages = net.forward_stages(&x).unwrap();
+        let dims: Vec<Vec<usize>> = stages.iter().map(|t| t.dims().to_vec()).collect();
+        assert_eq!(dims, vec![vec![2, 4, 9, 9], vec![2, 4, 9, 9], vec![2, 8, 5, 5], vec![2, 12, 3, 3]]);
+        let got = net.head(stages.last().unwrap()).unwrap();
+        let want = net.forward(&x).unwrap();
+        let err = (got - want).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+        assert_eq!(err, 0.0);
     }
 
     #[test]
