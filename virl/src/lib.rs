@@ -15,10 +15,10 @@
 //! |---|---|---|
 //! | boxes, frames, videos, datasets | `data/` | [`ObjectBox`], [`TrainVideo`], `load_videos`, `demo_dataset` (feature `envs`) |
 //! | pixels -> boxes (X-MAGICAL colours), fallback to the previous frame | `detection/` | [`PixelDetector`], [`TrackingDetector`] |
-//! | what a method sees | `featurize/` | [`Graphify`] -> [`FrameGraph`] -> [`GraphBatch`] (VIRL), [`frame_tensor`] (whole frames), [`MissedDetections`] |
-//! | layers | `nn/` | [`Conv2d`], [`ResNet`], [`TransformerConv`], [`GraphTransformer`], [`ObjectDecoder`] |
-//! | methods | `methods/` | [`MethodConfig`] -> `Box<dyn` [`Model`]`>`: [`VirlModel`], [`FrameModel`] (XIRL) |
-//! | losses and samplers | `objectives/` | [`Objective`], [`TccLoss`], [`ClipSampler`] |
+//! | what a method sees | `featurize/` | [`Graphify`] -> [`FrameGraph`] -> [`GraphBatch`] (VIRL), [`frame_tensor`] (whole frames), [`BoxGraph`] (GraphIRL), [`MissedDetections`] |
+//! | layers | `nn/` | [`Conv2d`], [`ResNet`], [`TransformerConv`], [`GraphTransformer`], [`ObjectDecoder`], [`InteractionNetwork`], [`UNetDecoder`], [`interpolate_bilinear`] |
+//! | methods | `methods/` | [`MethodConfig`] -> `Box<dyn` [`Model`]`>`: [`VirlModel`], [`FrameModel`] (XIRL, TCN), [`LifsModel`], [`GraphIrlModel`] |
+//! | losses and samplers | `objectives/` | [`Objective`], [`TccLoss`], [`TcnLoss`], [`LifsLoss`], [`ClipSampler`] |
 //! | pretraining, resumable | `training/` | [`Checkpoint`], [`Pretrainer`], [`TrainSchedule`], [`Adam`] |
 //! | embeddings -> rewards | `reward/` | [`GoalReward`], [`RewardModel`], `builtin_encoders`, `EnvReward` (feature `envs`) |
 //! | reward quality | `evaluation/` | [`stats`] |
@@ -71,18 +71,19 @@ pub use detection::{
 };
 pub use error::{Result, VirlError};
 pub use evaluation::stats;
-pub use featurize::{frame_tensor, FrameGraph, GraphBatch, Graphify, MissedDetections};
+pub use featurize::{frame_tensor, BoxGraph, FrameGraph, GraphBatch, Graphify, MissedDetections};
 pub use methods::{
-    Encoded, FrameMethodConfig, FrameModel, FrameRef, MethodConfig, MethodName, Model, Preset, VirlConfig, VirlEncoder,
-    VirlModel,
+    Encoded, FrameMethodConfig, FrameModel, FrameRef, GraphIrlConfig, GraphIrlModel, LifsMethodConfig, LifsModel,
+    MethodConfig, MethodName, Model, Preset, VirlConfig, VirlEncoder, VirlModel,
 };
 pub use nn::{
-    Conv2d, FrozenBatchNorm2d, GraphTransformer, GraphTransformerConfig, ObjectDecoder, ObjectDecoderConfig, ResNet,
-    ResNetConfig, TransformerConv, TransformerConvConfig,
+    interpolate_bilinear, Conv2d, FrozenBatchNorm2d, GraphTransformer, GraphTransformerConfig, InteractionNetwork,
+    InteractionNetworkConfig, ObjectDecoder, ObjectDecoderConfig, ResNet, ResNetConfig, TransformerConv,
+    TransformerConvConfig, UNetDecoder, UNetDecoderConfig,
 };
 pub use objectives::{
-    AlignmentLoss, ClipSampler, LossTerms, Objective, ObjectiveConfig, SampledClips, SamplerKind, TccConfig, TccLoss,
-    TccVariant,
+    sample_tcn_pairs, AlignmentLoss, ClipSampler, LifsConfig, LifsLoss, LossTerms, Objective, ObjectiveConfig,
+    SampledClips, SamplerKind, TccConfig, TccLoss, TccVariant, TcnConfig, TcnLoss, TcnPairs,
 };
 #[cfg(feature = "builtin-encoders")]
 pub use reward::builtin_encoders;

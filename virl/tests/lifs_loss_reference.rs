@@ -6,7 +6,7 @@ use std::path::Path;
 
 use candle_core::{Device, Tensor, Var};
 use serde_json::Value;
-use virl::{downsample_bilinear, LifsConfig, LifsLoss};
+use virl::{interpolate_bilinear, LifsConfig, LifsLoss};
 
 fn fixture() -> Value {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/tcn_lifs_reference.json");
@@ -41,7 +41,7 @@ fn lifs_loss_and_gradient_match_the_xirl_reference() {
     assert_eq!(cases.len(), 3);
     for case in cases {
         let name = case["name"].as_str().unwrap();
-        let cfg = LifsConfig { temperature: case["temperature"].as_f64().unwrap(), ..LifsConfig::default() };
+        let cfg = LifsConfig { temperature: case["temperature"].as_f64().unwrap() };
         let shape = usizes(&case["shape"]);
         let embs = Var::from_vec(floats(&case["embs"]), (shape[0], shape[1], shape[2]), &Device::Cpu).unwrap();
         let loss = LifsLoss::new(&cfg).forward(embs.as_tensor()).unwrap();
@@ -63,7 +63,7 @@ fn bilinear_resize_and_its_gradient_match_torch_interpolate_align_corners() {
         let s = usizes(&case["shape"]);
         let out_hw = usizes(&case["out_hw"]);
         let x = Var::from_vec(floats(&case["x"]), (s[0], s[1], s[2], s[3]), &Device::Cpu).unwrap();
-        let out = downsample_bilinear(x.as_tensor(), out_hw[0], out_hw[1]).unwrap();
+        let out = interpolate_bilinear(x.as_tensor(), (out_hw[0], out_hw[1]), true).unwrap();
         assert_eq!(out.dims(), [s[0], s[1], out_hw[0], out_hw[1]], "{name}");
         assert_close(name, "out", &out.flatten_all().unwrap().to_vec1::<f32>().unwrap(), &floats(&case["out"]), 1e-5);
         let w = Tensor::from_vec(floats(&case["weights"]), out.dims(), &Device::Cpu).unwrap();
@@ -85,12 +85,14 @@ fn lifs_reconstruction_loss_matches_the_xirl_reference() {
         let (b, t, c, h) = (s[0], s[1], s[2], s[3]);
         let frames = Tensor::from_vec(pattern(b * t * c * h * h, 7919, 13), (b, t, c, h, h), &Device::Cpu).unwrap();
         let recon = Tensor::from_vec(pattern(b * t * c * sh * sh, 104729, 7), (b, t, c, sh, sh), &Device::Cpu).unwrap();
-        let loss = LifsLoss::new(&LifsConfig::default()).reconstruction(&recon, &frames).unwrap();
+        // the objective's rec term against the model's target: MSE to the frames resized bilinearly
+        let flat = interpolate_bilinear(&frames.reshape((b * t, c, h, h)).unwrap(), (sh, sh), true).unwrap();
+        let loss = (recon.reshape((b * t, c, sh, sh)).unwrap() - &flat).unwrap().sqr().unwrap().mean_all().unwrap();
         let got = loss.to_scalar::<f32>().unwrap() as f64;
         let want = case["loss"].as_f64().unwrap();
         assert!((got - want).abs() <= 1e-5 * want.abs().max(1.0), "{name}: loss {got} vs reference {want}");
         // the target itself, at the generator's stride
-        let target = downsample_bilinear(&frames.reshape((b * t, c, h, h)).unwrap(), sh, sh).unwrap();
+        let target = flat;
         let stride = case["target_stride"].as_u64().unwrap() as usize;
         let sample: Vec<f32> =
             target.flatten_all().unwrap().to_vec1::<f32>().unwrap().into_iter().step_by(stride).collect();

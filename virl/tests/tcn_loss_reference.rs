@@ -5,7 +5,7 @@ use std::path::Path;
 
 use candle_core::{Device, Var};
 use serde_json::Value;
-use virl::{sample_pairs, TcnConfig, TcnLoss, TcnPairs};
+use virl::{sample_tcn_pairs, TcnConfig, TcnLoss, TcnPairs};
 
 fn fixture() -> Value {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/tcn_lifs_reference.json");
@@ -56,7 +56,7 @@ fn fed_the_reference_draws_the_sampler_gives_the_reference_pairs() {
             assert_eq!(n, want_n, "{name}: draw over a different range than the reference's");
             v
         };
-        let got: Vec<TcnPairs> = (0..b).map(|_| sample_pairs(&cfg, t, &mut replay).unwrap()).collect();
+        let got: Vec<TcnPairs> = (0..b).map(|_| sample_tcn_pairs(&cfg, t, &mut replay).unwrap()).collect();
         assert!(next.next().is_none(), "{name}: the sampler draws less often than the reference");
         assert_eq!(got, reference_pairs(case, t), "{name}");
     }

@@ -82,7 +82,13 @@ fn every_method_resumes_bit_for_bit_and_refuses_another_run() {
 }
 
 fn resumes_bit_for_bit(method: MethodName, train: &[TrainVideo], valid: &[TrainVideo]) {
-    let (cfg, four) = tiny(method, 4);
+    let (mut cfg, four) = tiny(method, 4);
+    cfg.fit_to_videos(train).unwrap(); // GraphIRL's fixed count: agent + 1 debris
+    if method == MethodName::Graphirl {
+        let mut unfitted =
+            Pretrainer::start(tempfile::tempdir().unwrap().path(), &tiny(method, 1).0, &four, 7, "d", None).unwrap();
+        assert!(matches!(unfitted.train_step(train), Err(VirlError::NotApplicable(_))), "4 nodes vs 2-object frames");
+    }
     let (_, two) = tiny(method, 2);
 
     let straight = tempfile::tempdir().unwrap();
@@ -163,6 +169,22 @@ fn the_encoder_folder_loads_back_and_scores_starts_near_minus_one() {
     let r48 = loaded.rewards(&raw.frames, 48, 48, &boxes48).unwrap();
     let r32 = loaded.rewards(&train[0].frames, 32, 32, &train[0].boxes).unwrap();
     assert_eq!(r48, r32);
+
+    // a folder of another method than asked for, and a folder whose two files disagree, are
+    // encoder errors naming both methods
+    let err = RewardModel::open_method(out.path().to_str().unwrap(), MethodName::Xirl).unwrap_err();
+    assert!(matches!(&err, VirlError::Encoder(m) if m.contains("virl encoder, not xirl")), "{err}");
+    let other = tempfile::tempdir().unwrap();
+    let (xcfg, xs) = tiny(MethodName::Xirl, 1);
+    Pretrainer::start(other.path(), &xcfg, &xs, 1, "d", None).unwrap().run(&train, &[], &opts(), &mut |_| {}).unwrap();
+    let mixed = tempfile::tempdir().unwrap();
+    std::fs::copy(other.path().join(RewardModel::ENCODER_FILE), mixed.path().join(RewardModel::ENCODER_FILE)).unwrap();
+    std::fs::copy(out.path().join(RewardModel::REWARD_FILE), mixed.path().join(RewardModel::REWARD_FILE)).unwrap();
+    let err = RewardModel::load(mixed.path()).unwrap_err();
+    assert!(
+        matches!(&err, VirlError::Encoder(m) if m.contains("records a virl model") && m.contains("holds xirl")),
+        "{err}"
+    );
 
     // broken folders are typed errors naming the file
     std::fs::write(out.path().join(RewardModel::REWARD_FILE), "{\"format\":\"virl-reward-v1\"}").unwrap();
@@ -270,6 +292,18 @@ fn the_command_line_trains_resumes_and_evaluates_every_method() {
         assert_eq!(r["per_episode"].as_array().unwrap().len(), 2);
         assert!(r["mean_final_eval_score"].as_f64().unwrap() > 0.9, "{r}");
         assert!(r["mean_env_return"].as_f64().is_some() && r["mean_learned_return"].as_f64().is_some());
+
+        // more debris than in training: GraphIRL's fixed count is not applicable, the others are
+        let (ok, stdout, stderr) =
+            virl_cmd(&["eval-reward", "--encoder", o, "--partial-progress", "1", "--rollout-debris", "2"]);
+        assert!(ok, "{m}: {stderr}");
+        let e: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+        assert_eq!(e["applicable"], method != MethodName::Graphirl, "{m}: {e}");
+        if method == MethodName::Graphirl {
+            assert!(e["reason"].as_str().unwrap().contains("fixed object count of 2"), "{e}");
+        } else {
+            assert_eq!(e["partial_progress"]["episodes"], 3);
+        }
     }
 
     // bad arguments are clear errors

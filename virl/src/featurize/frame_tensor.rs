@@ -24,7 +24,8 @@ pub fn frame_tensor(frames: &[FrameRef<'_>], size_px: usize, device: &Device) ->
     if frames.is_empty() {
         return Err(VirlError::input("a frame batch needs at least one frame"));
     }
-    let mut data = Vec::with_capacity(frames.len() * bytes);
+    let plane = size_px * size_px;
+    let mut data = vec![0f32; frames.len() * bytes];
     for (k, f) in frames.iter().enumerate() {
         if f.rgb_hw3.len() != bytes {
             return Err(VirlError::input(format!(
@@ -32,9 +33,13 @@ pub fn frame_tensor(frames: &[FrameRef<'_>], size_px: usize, device: &Device) ->
                 f.rgb_hw3.len()
             )));
         }
-        data.extend_from_slice(f.rgb_hw3);
+        // (s, s, 3) u8 -> (3, s, s) f32, divided exactly as graphify's node images
+        let out = &mut data[k * bytes..(k + 1) * bytes];
+        for (p, rgb) in f.rgb_hw3.chunks_exact(3).enumerate() {
+            for (ch, &v) in rgb.iter().enumerate() {
+                out[ch * plane + p] = f32::from(v) / 255.0;
+            }
+        }
     }
-    // (n, s, s, 3) u8 -> (n, 3, s, s) f32
-    let x = Tensor::from_vec(data, (frames.len(), size_px, size_px, 3), device)?;
-    Ok((x.permute((0, 3, 1, 2))?.to_dtype(candle_core::DType::F32)? / 255.0)?)
+    Ok(Tensor::from_vec(data, (frames.len(), 3, size_px, size_px), device)?)
 }

@@ -4,7 +4,12 @@
 //! |---|---|---|---|
 //! | `virl` | one masked frame per object, centre distances | shared ResNet + graph transformer, mean pool | TCC + reconstruction (uniform) |
 //! | `xirl` | the whole frame | ResNet + linear head | TCC (uniform) |
+//! | `tcn` | the whole frame | ResNet + linear head | TCN's time-contrastive loss (window) |
+//! | `lifs` | the whole frame | ResNet + linear head, U-Net decoder on its stages | same-time loss + reconstruction (strided) |
+//! | `graphirl` | the boxes of agent and debris, fixed count | interaction network, mean pool | TCC (uniform) |
+//! | `graphirl-any` | the same, any count (not in the reference) | the same | TCC (uniform) |
 //!
+//! GraphIRL's two names are one config: `node_count` fixed (`graphirl`) or absent (`graphirl-any`).
 //! A config serialises as `{"method": "virl", "config": {...}}`; presets are
 //! [`MethodConfig::preset`] (`paper`: the reference sizes, `small`: a 2-core CPU, `tiny`: tests).
 //!
@@ -22,29 +27,45 @@ use serde::{Deserialize, Serialize};
 
 use crate::data::TrainVideo;
 use crate::error::{Result, VirlError};
-use crate::methods::{FrameMethodConfig, FrameModel, Model, VirlConfig, VirlModel};
-use crate::objectives::{AlignmentLoss, ClipSampler, ObjectiveConfig, SamplerKind, TccConfig};
+use crate::methods::{
+    FrameMethodConfig, FrameModel, GraphIrlConfig, GraphIrlModel, LifsMethodConfig, LifsModel, Model, VirlConfig,
+    VirlModel,
+};
+use crate::nn::{InteractionNetworkConfig, UNetDecoderConfig};
+use crate::objectives::{AlignmentLoss, ClipSampler, LifsConfig, ObjectiveConfig, SamplerKind, TccConfig, TcnConfig};
 
 /// A method's name, as the command line and every file spell it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 #[cfg_attr(feature = "envs", derive(clap::ValueEnum))]
-#[serde(rename_all = "snake_case")]
+#[serde(rename_all = "kebab-case")]
 pub enum MethodName {
     /// Visual-graph IRL (this crate's method).
     Virl,
     /// XIRL: TCC on whole frames.
     Xirl,
+    /// Time-contrastive networks (single view).
+    Tcn,
+    /// LIFS: same-time contrastive loss + reconstruction.
+    Lifs,
+    /// GraphIRL: an interaction network on the boxes, with the reference's fixed object count.
+    Graphirl,
+    /// GraphIRL summed over any number of objects (so it can be asked to extrapolate).
+    GraphirlAny,
 }
 
 impl MethodName {
     /// Every method, in table order.
-    pub const ALL: [MethodName; 2] = [Self::Virl, Self::Xirl];
+    pub const ALL: [MethodName; 6] = [Self::Virl, Self::Xirl, Self::Tcn, Self::Lifs, Self::Graphirl, Self::GraphirlAny];
 
     /// The lower-case name (`virl`, `xirl`, ...).
     pub fn as_str(self) -> &'static str {
         match self {
             Self::Virl => "virl",
             Self::Xirl => "xirl",
+            Self::Tcn => "tcn",
+            Self::Lifs => "lifs",
+            Self::Graphirl => "graphirl",
+            Self::GraphirlAny => "graphirl-any",
         }
     }
 }
@@ -110,6 +131,12 @@ pub enum MethodConfig {
     Virl(VirlConfig),
     /// XIRL.
     Xirl(FrameMethodConfig),
+    /// TCN.
+    Tcn(FrameMethodConfig),
+    /// LIFS.
+    Lifs(LifsMethodConfig),
+    /// GraphIRL (method `graphirl` with a fixed `node_count`, `graphirl-any` without).
+    Graphirl(GraphIrlConfig),
 }
 
 /// The frames of a preset's clips: the reference's 40 (`paper`) or fewer on a CPU.
@@ -121,6 +148,10 @@ fn frames_per_video(preset: Preset) -> usize {
     }
 }
 
+fn objective(kind: SamplerKind, frames_per_video: usize, alignment: AlignmentLoss, rec: f64) -> ObjectiveConfig {
+    ObjectiveConfig { sampler: ClipSampler { kind, frames_per_video }, alignment, reconstruction_weight: rec }
+}
+
 impl MethodConfig {
     /// The preset of a method.
     pub fn preset(method: MethodName, preset: Preset) -> Self {
@@ -128,12 +159,39 @@ impl MethodConfig {
             MethodName::Virl => Self::Virl(VirlConfig::preset(preset)),
             MethodName::Xirl => {
                 let (image_size_px, resnet) = FrameMethodConfig::preset_network(preset);
-                let objective = ObjectiveConfig {
-                    sampler: ClipSampler { kind: SamplerKind::Uniform, frames_per_video: frames_per_video(preset) },
-                    alignment: AlignmentLoss::Tcc(TccConfig::default()),
-                    reconstruction_weight: 0.0,
-                };
+                let tcc = AlignmentLoss::Tcc(TccConfig::default());
+                let objective = objective(SamplerKind::Uniform, frames_per_video(preset), tcc, 0.0);
                 Self::Xirl(FrameMethodConfig { image_size_px, resnet, objective })
+            }
+            MethodName::Tcn => {
+                let (image_size_px, resnet) = FrameMethodConfig::preset_network(preset);
+                // a window must leave every anchor a negative beyond neg_radius 4: at least 10 frames
+                let frames = match preset {
+                    Preset::Paper => 40,
+                    Preset::Small => 12,
+                    Preset::Tiny => 10,
+                };
+                let objective = objective(SamplerKind::Window, frames, AlignmentLoss::Tcn(TcnConfig::default()), 0.0);
+                Self::Tcn(FrameMethodConfig { image_size_px, resnet, objective })
+            }
+            MethodName::Lifs => {
+                let (image_size_px, resnet) = FrameMethodConfig::preset_network(preset);
+                let frames = if preset == Preset::Paper { 15 } else { frames_per_video(preset) };
+                let lifs = AlignmentLoss::Lifs(LifsConfig::default());
+                let objective = objective(SamplerKind::Strided, frames, lifs, 1.0);
+                let decoder = UNetDecoderConfig::for_resnet(&resnet);
+                Self::Lifs(LifsMethodConfig { image_size_px, resnet, decoder, objective })
+            }
+            MethodName::Graphirl | MethodName::GraphirlAny => {
+                let (image_size_px, _) = FrameMethodConfig::preset_network(preset);
+                let embedding_dim = if preset == Preset::Tiny { 8 } else { 32 };
+                let tcc = AlignmentLoss::Tcc(TccConfig::default());
+                Self::Graphirl(GraphIrlConfig {
+                    image_size_px,
+                    network: InteractionNetworkConfig { node_dim: 4, embedding_dim },
+                    node_count: (method == MethodName::Graphirl).then_some(4),
+                    objective: objective(SamplerKind::Uniform, frames_per_video(preset), tcc, 0.0),
+                })
             }
         }
     }
@@ -143,6 +201,10 @@ impl MethodConfig {
         match self {
             Self::Virl(_) => MethodName::Virl,
             Self::Xirl(_) => MethodName::Xirl,
+            Self::Tcn(_) => MethodName::Tcn,
+            Self::Lifs(_) => MethodName::Lifs,
+            Self::Graphirl(c) if c.node_count.is_some() => MethodName::Graphirl,
+            Self::Graphirl(_) => MethodName::GraphirlAny,
         }
     }
 
@@ -150,7 +212,9 @@ impl MethodConfig {
     pub fn image_size_px(&self) -> usize {
         match self {
             Self::Virl(c) => c.image_size_px,
-            Self::Xirl(c) => c.image_size_px,
+            Self::Xirl(c) | Self::Tcn(c) => c.image_size_px,
+            Self::Lifs(c) => c.image_size_px,
+            Self::Graphirl(c) => c.image_size_px,
         }
     }
 
@@ -158,7 +222,9 @@ impl MethodConfig {
     pub fn embedding_dim(&self) -> usize {
         match self {
             Self::Virl(c) => c.graph.embedding_dim,
-            Self::Xirl(c) => c.resnet.feature_dim(),
+            Self::Xirl(c) | Self::Tcn(c) => c.resnet.feature_dim(),
+            Self::Lifs(c) => c.resnet.feature_dim(),
+            Self::Graphirl(c) => c.network.embedding_dim,
         }
     }
 
@@ -166,7 +232,9 @@ impl MethodConfig {
     pub fn objective(&self) -> &ObjectiveConfig {
         match self {
             Self::Virl(c) => &c.objective,
-            Self::Xirl(c) => &c.objective,
+            Self::Xirl(c) | Self::Tcn(c) => &c.objective,
+            Self::Lifs(c) => &c.objective,
+            Self::Graphirl(c) => &c.objective,
         }
     }
 
@@ -174,7 +242,9 @@ impl MethodConfig {
     pub fn objective_mut(&mut self) -> &mut ObjectiveConfig {
         match self {
             Self::Virl(c) => &mut c.objective,
-            Self::Xirl(c) => &mut c.objective,
+            Self::Xirl(c) | Self::Tcn(c) => &mut c.objective,
+            Self::Lifs(c) => &mut c.objective,
+            Self::Graphirl(c) => &mut c.objective,
         }
     }
 
@@ -182,16 +252,30 @@ impl MethodConfig {
     pub fn validate(&self) -> Result<()> {
         match self {
             Self::Virl(c) => c.validate(),
-            Self::Xirl(c) => c.validate(),
+            Self::Xirl(c) | Self::Tcn(c) => c.validate(),
+            Self::Lifs(c) => c.validate(),
+            Self::Graphirl(c) => c.validate(),
         }
     }
 
     /// Adapts the config to its training videos before a run: a no-op but for a method whose
     /// architecture depends on the data (GraphIRL's fixed object count).
     pub fn fit_to_videos(&mut self, videos: &[TrainVideo]) -> Result<()> {
-        let _ = videos;
-        match self {
-            Self::Virl(_) | Self::Xirl(_) => Ok(()),
+        let Self::Graphirl(GraphIrlConfig { node_count: Some(count), .. }) = self else { return Ok(()) };
+        let mut counts: Vec<usize> = videos.iter().map(|v| v.debris + 1).collect();
+        counts.sort_unstable();
+        counts.dedup();
+        match counts.as_slice() {
+            [n] => {
+                *count = *n;
+                Ok(())
+            }
+            [] => Err(VirlError::input("GraphIRL needs training videos to fix its object count")),
+            many => Err(VirlError::config(format!(
+                "GraphIRL has a fixed object count, but the training videos have {} objects (agent + debris): \
+                 train on one debris count, or use graphirl-any",
+                many.iter().map(usize::to_string).collect::<Vec<_>>().join(" and ")
+            ))),
         }
     }
 
@@ -199,7 +283,9 @@ impl MethodConfig {
     pub fn build(&self, vb: VarBuilder) -> Result<Box<dyn Model>> {
         Ok(match self {
             Self::Virl(c) => Box::new(VirlModel::new(c, vb)?),
-            Self::Xirl(c) => Box::new(FrameModel::new(self.clone(), c, vb)?),
+            Self::Xirl(c) | Self::Tcn(c) => Box::new(FrameModel::new(self.clone(), c, vb)?),
+            Self::Lifs(c) => Box::new(LifsModel::new(c, vb)?),
+            Self::Graphirl(c) => Box::new(GraphIrlModel::new(c, vb)?),
         })
     }
 }
@@ -233,6 +319,8 @@ mod tests {
     #[test]
     fn names_parse_and_unknown_fields_are_rejected() {
         assert_eq!("xirl".parse::<MethodName>().unwrap(), MethodName::Xirl);
+        assert_eq!("graphirl-any".parse::<MethodName>().unwrap(), MethodName::GraphirlAny);
+        assert_eq!(serde_json::to_string(&MethodName::GraphirlAny).unwrap(), "\"graphirl-any\"");
         assert!(matches!("sirl".parse::<MethodName>(), Err(VirlError::UnknownPreset { .. })));
         let mut v = serde_json::to_value(MethodConfig::preset(MethodName::Virl, Preset::Tiny)).unwrap();
         v["config"]["typo_knob"] = serde_json::json!(1);

@@ -2,12 +2,16 @@
 //! encoder + optional decoder) whose [`crate::Objective`] the trainer optimises.
 
 mod frame_method;
+mod graphirl;
+mod lifs;
 mod method_config;
 mod model;
 mod virl;
 mod virl_encoder;
 
 pub use frame_method::{FrameMethodConfig, FrameModel};
+pub use graphirl::{GraphIrlConfig, GraphIrlModel};
+pub use lifs::{LifsMethodConfig, LifsModel};
 pub use method_config::{MethodConfig, MethodName, Preset};
 pub use model::{Encoded, FrameRef, Model};
 pub use virl::{VirlConfig, VirlModel};

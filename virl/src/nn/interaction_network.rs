@@ -56,7 +56,7 @@ use candle_nn::{Linear, VarBuilder};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, VirlError};
-use crate::graph_transformer::masked_mean;
+use crate::nn::graph_transformer::masked_mean;
 
 /// Sizes of an [`InteractionNetwork`].
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]

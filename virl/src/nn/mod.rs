@@ -1,18 +1,25 @@
 //! Network layers in candle: the project's im2col [`Conv2d`] (candle 0.11's convolution has no
 //! fast backward), BatchNorm with frozen statistics, the torchvision-layout [`ResNet`],
-//! torch_geometric's [`TransformerConv`] and the [`GraphTransformer`] over it, and VIRL's
-//! [`ObjectDecoder`].
+//! torch_geometric's [`TransformerConv`] and the [`GraphTransformer`] over it, VIRL's
+//! [`ObjectDecoder`], GraphIRL's [`InteractionNetwork`], LIFS's [`UNetDecoder`] and the bilinear
+//! interpolation it needs ([`interpolate_bilinear`], with a backward that candle 0.11 lacks).
 
 mod conv2d;
 mod frozen_batch_norm;
 mod graph_transformer;
+mod interaction_network;
+mod interpolate_bilinear;
 mod object_decoder;
 mod resnet;
 mod transformer_conv;
+mod unet_decoder;
 
 pub use conv2d::Conv2d;
 pub use frozen_batch_norm::FrozenBatchNorm2d;
 pub use graph_transformer::{GraphTransformer, GraphTransformerConfig};
+pub use interaction_network::{InteractionNetwork, InteractionNetworkConfig};
+pub use interpolate_bilinear::interpolate_bilinear;
 pub use object_decoder::{ObjectDecoder, ObjectDecoderConfig};
 pub use resnet::{ResNet, ResNetConfig};
 pub use transformer_conv::{TransformerConv, TransformerConvConfig};
+pub use unet_decoder::{UNetDecoder, UNetDecoderConfig};

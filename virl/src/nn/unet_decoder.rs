@@ -53,10 +53,8 @@ use candle_core::{Module, ModuleT, Tensor, D};
 use candle_nn::{BatchNorm, VarBuilder};
 use serde::{Deserialize, Serialize};
 
-use crate::config::ResNetConfig;
-use crate::conv2d::Conv2d;
 use crate::error::{Result, VirlError};
-use crate::interpolate_bilinear::interpolate_bilinear;
+use crate::nn::{interpolate_bilinear, Conv2d, ResNetConfig};
 
 /// Sizes of a [`UNetDecoder`].
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]

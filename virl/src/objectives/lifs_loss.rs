@@ -1,12 +1,12 @@
-//! [`LifsLoss`]: LIFS's same-time similarity loss plus its reconstruction term, as XIRL's LIFS
-//! baseline computes them.
+//! [`LifsLoss`]: LIFS's same-time similarity loss, as XIRL's LIFS baseline computes it (its
+//! reconstruction term is the [`crate::Objective`]'s, against the target of [`crate::LifsModel`]).
 //!
 //! For `embs (b, t, e)`, rows `r = (v, k)` of the flattened `(b * t, e)` batch:
 //!
 //! ```text
 //! L_sim = 1 / (b t) * sum_r sum_(r' : k(r') == k(r)) ||e_r - e_r'||^2 / temperature
-//! L_rec = mean((recon - bilinear(frames, recon's size))^2)
-//! L     = L_sim + reconstruction_weight * L_rec
+//! L_rec = mean((recon - bilinear(frames, recon's size))^2)     (the objective's `rec` term)
+//! L     = L_sim + 1 * L_rec
 //! ```
 //!
 //! Facts from the reference, `xirl/trainers/lifs.py` (`LIFSTrainer`), `xirl/trainers/base.py`,
@@ -44,7 +44,6 @@
 use candle_core::{Tensor, D};
 use serde::{Deserialize, Serialize};
 
-use crate::bilinear_resize::downsample_bilinear;
 use crate::error::{Result, VirlError};
 
 /// LIFS's knobs (defaults: XIRL's X-MAGICAL LIFS config).
@@ -53,24 +52,19 @@ use crate::error::{Result, VirlError};
 pub struct LifsConfig {
     /// Squared distances are divided by this (X-MAGICAL: 0.1).
     pub temperature: f64,
-    /// Weight of the reconstruction term in [`LifsLoss::total`] (XIRL: 1).
-    pub reconstruction_weight: f64,
 }
 
 impl Default for LifsConfig {
     fn default() -> Self {
-        Self { temperature: 0.1, reconstruction_weight: 1.0 }
+        Self { temperature: 0.1 }
     }
 }
 
 impl LifsConfig {
-    /// Checks the temperature and the weight.
+    /// Checks the temperature.
     pub fn validate(&self) -> Result<()> {
         if !(self.temperature.is_finite() && self.temperature > 0.0) {
             return Err(VirlError::config("lifs: temperature must be positive and finite"));
-        }
-        if !(self.reconstruction_weight.is_finite() && self.reconstruction_weight >= 0.0) {
-            return Err(VirlError::config("lifs: reconstruction_weight must be finite and non-negative"));
         }
         Ok(())
     }
@@ -102,38 +96,12 @@ impl LifsLoss {
         let sum = diff.sqr()?.sum(D::Minus1)?.sum_all()?;
         Ok((sum / (self.cfg.temperature * (b * t) as f64))?)
     }
-
-    /// The reconstruction term `L_rec`: `recon (.., c, sh, sw)` against `frames (.., c, h, w)`
-    /// (the same leading dims, e.g. `(b, t)`), the frames bilinearly resized to `(sh, sw)` with
-    /// `align_corners=True` and treated as a constant -> scalar mean squared error.
-    pub fn reconstruction(&self, recon: &Tensor, frames: &Tensor) -> Result<Tensor> {
-        let (rd, fd) = (recon.dims(), frames.dims());
-        if rd.len() < 3 || rd.len() != fd.len() || rd[..rd.len() - 2] != fd[..fd.len() - 2] {
-            return Err(VirlError::input(format!(
-                "lifs: reconstruction {rd:?} and frames {fd:?} need the same leading dims and channels"
-            )));
-        }
-        let n = rd.len();
-        let (c, sh, sw) = (rd[n - 3], rd[n - 2], rd[n - 1]);
-        let (h, w) = (fd[n - 2], fd[n - 1]);
-        let lead: usize = rd[..n - 3].iter().product();
-        let target = downsample_bilinear(&frames.reshape((lead, c, h, w))?, sh, sw)?.detach();
-        let diff = (recon.reshape((lead, c, sh, sw))? - target)?;
-        Ok(diff.sqr()?.mean_all()?)
-    }
-
-    /// `L_sim + reconstruction_weight * L_rec` (see [`Self::forward`], [`Self::reconstruction`]).
-    pub fn total(&self, embs: &Tensor, recon: &Tensor, frames: &Tensor) -> Result<Tensor> {
-        let sim = self.forward(embs)?;
-        let rec = self.reconstruction(recon, frames)?;
-        Ok((sim + (rec * self.cfg.reconstruction_weight)?)?)
-    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use candle_core::{DType, Device};
+    use candle_core::Device;
 
     fn embs(b: usize, t: usize, e: usize) -> Tensor {
         let v: Vec<f32> = (0..b * t * e).map(|k| ((k as f32) * 0.731).sin()).collect();
@@ -184,31 +152,10 @@ mod tests {
     }
 
     #[test]
-    fn reconstruction_of_the_resized_frames_is_zero_and_total_adds_the_weight() {
-        let dev = &Device::Cpu;
-        let frames = Tensor::rand(0f32, 1., (2, 3, 3, 8, 8), dev).unwrap();
-        let target = downsample_bilinear(&frames.reshape((6, 3, 8, 8)).unwrap(), 4, 4).unwrap();
-        let recon = target.reshape((2, 3, 3, 4, 4)).unwrap();
-        let cfg = LifsConfig { reconstruction_weight: 2.0, ..LifsConfig::default() };
-        let loss = LifsLoss::new(&cfg);
-        assert!(scalar(loss.reconstruction(&recon, &frames).unwrap()) < 1e-12);
-        let off = (&recon + 0.5).unwrap();
-        let rec = scalar(loss.reconstruction(&off, &frames).unwrap());
-        assert!((rec - 0.25).abs() < 1e-6, "{rec}");
-        let e = embs(2, 3, 4);
-        let total = scalar(loss.total(&e, &off, &frames).unwrap());
-        assert!((total - (scalar(loss.forward(&e).unwrap()) + 2.0 * 0.25)).abs() < 1e-4);
-    }
-
-    #[test]
     fn bad_shapes_and_configs_are_errors() {
         let loss = LifsLoss::new(&LifsConfig::default());
-        let dev = &Device::Cpu;
-        let r = Tensor::zeros((2, 3, 3, 4, 4), DType::F32, dev).unwrap();
-        let f = Tensor::zeros((2, 4, 3, 8, 8), DType::F32, dev).unwrap();
-        assert!(matches!(loss.reconstruction(&r, &f), Err(VirlError::InvalidInput(_))));
         assert!(loss.forward(&embs(0, 3, 2)).is_err());
-        let bad = LifsLoss::new(&LifsConfig { temperature: -1.0, ..LifsConfig::default() });
+        let bad = LifsLoss::new(&LifsConfig { temperature: -1.0 });
         assert!(matches!(bad.forward(&embs(2, 3, 2)), Err(VirlError::InvalidConfig(_))));
     }
 
@@ -217,6 +164,6 @@ mod tests {
         let cfg = LifsConfig::default();
         let back: LifsConfig = serde_json::from_str(&serde_json::to_string(&cfg).unwrap()).unwrap();
         assert_eq!(back, cfg);
-        assert!(serde_json::from_str::<LifsConfig>(r#"{"temperature":0.1,"reconstruction_weight":1.0,"x":1}"#).is_err());
+        assert!(serde_json::from_str::<LifsConfig>(r#"{"temperature":0.1,"x":1}"#).is_err());
     }
 }

@@ -18,7 +18,7 @@ use virl_rng::SeededRng;
 
 use crate::error::{Result, VirlError};
 use crate::methods::Encoded;
-use crate::objectives::{ClipSampler, TccConfig, TccLoss};
+use crate::objectives::{sample_tcn_pairs, ClipSampler, LifsConfig, LifsLoss, TccConfig, TccLoss, TcnConfig, TcnLoss};
 
 /// The alignment term and its knobs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -26,6 +26,10 @@ use crate::objectives::{ClipSampler, TccConfig, TccLoss};
 pub enum AlignmentLoss {
     /// Temporal cycle-consistency ([`TccLoss`]).
     Tcc(TccConfig),
+    /// TCN's single-view time-contrastive loss ([`TcnLoss`]), pairs drawn per clip.
+    Tcn(TcnConfig),
+    /// LIFS's same-time loss ([`LifsLoss`]).
+    Lifs(LifsConfig),
 }
 
 impl AlignmentLoss {
@@ -33,6 +37,8 @@ impl AlignmentLoss {
     pub fn name(&self) -> &'static str {
         match self {
             Self::Tcc(_) => "tcc",
+            Self::Tcn(_) => "tcn",
+            Self::Lifs(_) => "lifs",
         }
     }
 }
@@ -55,6 +61,18 @@ impl ObjectiveConfig {
         self.sampler.validate()?;
         match &self.alignment {
             AlignmentLoss::Tcc(c) => c.validate()?,
+            AlignmentLoss::Tcn(c) => {
+                c.validate()?;
+                if self.sampler.frames_per_video < c.min_window() {
+                    return Err(VirlError::config(format!(
+                        "objective: TCN with neg_radius {} needs clips of at least {} frames, the sampler takes {}",
+                        c.neg_radius,
+                        c.min_window(),
+                        self.sampler.frames_per_video
+                    )));
+                }
+            }
+            AlignmentLoss::Lifs(c) => c.validate()?,
         }
         if !(self.reconstruction_weight.is_finite() && self.reconstruction_weight >= 0.0) {
             return Err(VirlError::config("objective: reconstruction_weight must be finite and >= 0"));
@@ -134,7 +152,7 @@ impl Objective {
 
     /// The loss of clips whose frames the model encoded (video-major, `b * t` rows); `rng`
     /// draws whatever the loss samples itself (TCN's pairs).
-    pub fn loss(&self, encoded: &Encoded, clips: &SampledClips, _rng: &mut SeededRng) -> Result<LossTerms> {
+    pub fn loss(&self, encoded: &Encoded, clips: &SampledClips, rng: &mut SeededRng) -> Result<LossTerms> {
         let (b, t) = clips.dims()?;
         let (n, e) = encoded.embeddings.dims2()?;
         if n != b * t {
@@ -147,6 +165,12 @@ impl Objective {
                 let (steps, lens) = clip_tensors(clips, dev)?;
                 TccLoss::new(c).forward(&emb, &steps, &lens)?
             }
+            AlignmentLoss::Tcn(c) => {
+                let pairs =
+                    (0..b).map(|_| sample_tcn_pairs(c, t, &mut |n| rng.below(n))).collect::<Result<Vec<_>>>()?;
+                TcnLoss::new(c).forward(&emb, &pairs)?
+            }
+            AlignmentLoss::Lifs(c) => LifsLoss::new(c).forward(&emb)?,
         };
         let mut terms = vec![(self.cfg.alignment.name(), align.clone())];
         let mut total = align;

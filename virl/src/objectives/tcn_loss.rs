@@ -7,7 +7,7 @@
 //! ```
 //!
 //! where `(i, p)` runs over the anchor/positive pairs and `(i, n)` over the anchor/negative pairs
-//! of video `v`. The pairs are drawn outside the loss by [`sample_pairs`], so the loss itself is
+//! of video `v`. The pairs are drawn outside the loss by [`sample_tcn_pairs`], so the loss itself is
 //! deterministic.
 //!
 //! Facts from the reference, `xirl/trainers/tcn.py` (`TCNTrainer.compute_loss`) and
@@ -24,7 +24,7 @@
 //! - Negatives: each of the `num_pairs` negatives of anchor `i` is drawn uniformly with
 //!   replacement from the frames `j` with `|j - i| > neg_radius` (`np.random.choice(idxs[allowed],
 //!   size=num_pairs)`). If an anchor has no such frame the reference fails (`np.random.choice` on an
-//!   empty array raises); here [`sample_pairs`] returns an error. Every anchor has one exactly when
+//!   empty array raises); here [`sample_tcn_pairs`] returns an error. Every anchor has one exactly when
 //!   `t >= 2 * neg_radius + 2` (10 frames for `neg_radius` 4).
 //! - Draw order (numpy's global RNG): per video, all `t * num_pairs` positive coin flips
 //!   (anchor-major), then the negatives anchor by anchor; videos in batch order.
@@ -37,10 +37,10 @@
 //!
 //! ```
 //! use candle_core::{Device, Tensor};
-//! use virl::{sample_pairs, TcnConfig, TcnLoss};
+//! use virl::{sample_tcn_pairs, TcnConfig, TcnLoss};
 //! let cfg = TcnConfig::default();
 //! // a deterministic "random" source: always the first choice
-//! let pairs = sample_pairs(&cfg, 10, &mut |_n| 0).unwrap();
+//! let pairs = sample_tcn_pairs(&cfg, 10, &mut |_n| 0).unwrap();
 //! // far apart frames on a line: only the positive term remains, 2 pairs per anchor at distance 10
 //! // (anchor 0's "-1" positive clips to itself)
 //! let e: Vec<f32> = (0..10).map(|k| 10.0 * k as f32).collect();
@@ -124,7 +124,7 @@ pub struct TcnPairs {
 ///
 /// `draw(n)` must return a uniform integer in `0..n`. Errors on a bad config, on a window shorter
 /// than [`TcnConfig::min_window`] (some anchor would have no negative), and on a draw out of range.
-pub fn sample_pairs(cfg: &TcnConfig, t: usize, draw: &mut dyn FnMut(usize) -> usize) -> Result<TcnPairs> {
+pub fn sample_tcn_pairs(cfg: &TcnConfig, t: usize, draw: &mut dyn FnMut(usize) -> usize) -> Result<TcnPairs> {
     cfg.validate()?;
     if t < cfg.min_window() {
         return Err(VirlError::input(format!(
@@ -247,7 +247,7 @@ mod tests {
         for pos_radius in [1, 2, 3] {
             let cfg = TcnConfig { pos_radius, ..TcnConfig::default() };
             let t = 14;
-            let pairs = sample_pairs(&cfg, t, &mut lcg(pos_radius as u64)).unwrap();
+            let pairs = sample_tcn_pairs(&cfg, t, &mut lcg(pos_radius as u64)).unwrap();
             assert_eq!(pairs.positives.len(), t * cfg.num_pairs);
             for (k, &[i, j]) in pairs.positives.iter().enumerate() {
                 assert_eq!(i, k / cfg.num_pairs, "anchor-major layout");
@@ -263,11 +263,11 @@ mod tests {
     fn a_clipped_positive_at_the_window_ends_is_the_anchor() {
         let cfg = TcnConfig::default();
         // draw(2) = 0 everywhere: every positive is i - 1, so anchor 0 pairs with itself
-        let low = sample_pairs(&cfg, 10, &mut |_| 0).unwrap();
+        let low = sample_tcn_pairs(&cfg, 10, &mut |_| 0).unwrap();
         assert_eq!(low.positives[0], [0, 0]);
         assert_eq!(low.positives[2], [1, 0]);
         // draw = n - 1 everywhere: every positive is i + 1, so the last anchor pairs with itself
-        let high = sample_pairs(&cfg, 10, &mut |n| n - 1).unwrap();
+        let high = sample_tcn_pairs(&cfg, 10, &mut |n| n - 1).unwrap();
         assert_eq!(high.positives[9 * 2], [9, 9]);
         assert_eq!(high.positives[0], [0, 1]);
     }
@@ -276,17 +276,17 @@ mod tests {
     fn negatives_are_beyond_neg_radius_and_cover_both_sides() {
         let cfg = TcnConfig::default();
         let t = 40;
-        let pairs = sample_pairs(&cfg, t, &mut lcg(7)).unwrap();
+        let pairs = sample_tcn_pairs(&cfg, t, &mut lcg(7)).unwrap();
         assert_eq!(pairs.negatives.len(), t * cfg.num_pairs);
         for (k, &[i, j]) in pairs.negatives.iter().enumerate() {
             assert_eq!(i, k / cfg.num_pairs);
             assert!(j < t && j.abs_diff(i) > cfg.neg_radius, "anchor {i} got negative {j}");
         }
         // draw(n) = 0 picks the smallest allowed frame, draw(n) = n - 1 the largest
-        let first = sample_pairs(&cfg, t, &mut |_| 0).unwrap();
+        let first = sample_tcn_pairs(&cfg, t, &mut |_| 0).unwrap();
         assert_eq!(first.negatives[0], [0, 5]);
         assert_eq!(first.negatives[2 * 20], [20, 0]);
-        let last = sample_pairs(&cfg, t, &mut |n| n - 1).unwrap();
+        let last = sample_tcn_pairs(&cfg, t, &mut |n| n - 1).unwrap();
         assert_eq!(last.negatives[2 * 20], [20, 39]);
         assert_eq!(last.negatives[2 * 39], [39, 34]);
     }
@@ -295,7 +295,7 @@ mod tests {
     fn the_draws_come_positives_first_then_negatives_anchor_by_anchor() {
         let cfg = TcnConfig::default();
         let mut asked = Vec::new();
-        sample_pairs(&cfg, 10, &mut |n| {
+        sample_tcn_pairs(&cfg, 10, &mut |n| {
             asked.push(n);
             0
         })
@@ -312,10 +312,10 @@ mod tests {
     #[test]
     fn the_same_draws_give_the_same_pairs() {
         let cfg = TcnConfig::default();
-        let a = sample_pairs(&cfg, 40, &mut lcg(3)).unwrap();
-        let b = sample_pairs(&cfg, 40, &mut lcg(3)).unwrap();
+        let a = sample_tcn_pairs(&cfg, 40, &mut lcg(3)).unwrap();
+        let b = sample_tcn_pairs(&cfg, 40, &mut lcg(3)).unwrap();
         assert_eq!(a, b);
-        let c = sample_pairs(&cfg, 40, &mut lcg(4)).unwrap();
+        let c = sample_tcn_pairs(&cfg, 40, &mut lcg(4)).unwrap();
         assert_ne!(a, c);
     }
 
@@ -323,25 +323,25 @@ mod tests {
     fn a_window_too_short_for_negatives_is_an_error() {
         let cfg = TcnConfig::default();
         assert_eq!(cfg.min_window(), 10);
-        assert!(matches!(sample_pairs(&cfg, 9, &mut |_| 0), Err(VirlError::InvalidInput(_))));
-        assert!(matches!(sample_pairs(&cfg, 0, &mut |_| 0), Err(VirlError::InvalidInput(_))));
-        assert!(sample_pairs(&cfg, 10, &mut |_| 0).is_ok());
+        assert!(matches!(sample_tcn_pairs(&cfg, 9, &mut |_| 0), Err(VirlError::InvalidInput(_))));
+        assert!(matches!(sample_tcn_pairs(&cfg, 0, &mut |_| 0), Err(VirlError::InvalidInput(_))));
+        assert!(sample_tcn_pairs(&cfg, 10, &mut |_| 0).is_ok());
         let near = TcnConfig { neg_radius: 0, ..TcnConfig::default() };
-        assert!(sample_pairs(&near, 2, &mut |_| 0).is_ok());
-        assert!(sample_pairs(&near, 1, &mut |_| 0).is_err());
+        assert!(sample_tcn_pairs(&near, 2, &mut |_| 0).is_ok());
+        assert!(sample_tcn_pairs(&near, 1, &mut |_| 0).is_err());
     }
 
     #[test]
     fn a_draw_out_of_range_or_a_bad_config_is_an_error() {
         let cfg = TcnConfig::default();
-        assert!(matches!(sample_pairs(&cfg, 12, &mut |n| n), Err(VirlError::InvalidInput(_))));
+        assert!(matches!(sample_tcn_pairs(&cfg, 12, &mut |n| n), Err(VirlError::InvalidInput(_))));
         for bad in [
             TcnConfig { pos_radius: 0, ..TcnConfig::default() },
             TcnConfig { num_pairs: 0, ..TcnConfig::default() },
             TcnConfig { temperature: 0.0, ..TcnConfig::default() },
             TcnConfig { margin: f64::NAN, ..TcnConfig::default() },
         ] {
-            assert!(matches!(sample_pairs(&bad, 12, &mut |_| 0), Err(VirlError::InvalidConfig(_))), "{bad:?}");
+            assert!(matches!(sample_tcn_pairs(&bad, 12, &mut |_| 0), Err(VirlError::InvalidConfig(_))), "{bad:?}");
         }
     }
 
@@ -364,10 +364,10 @@ mod tests {
         let dev = &Device::Cpu;
         let embs = Tensor::zeros((2, 10, 3), candle_core::DType::F32, dev).unwrap();
         let loss = TcnLoss::new(&TcnConfig::default());
-        let p = sample_pairs(&TcnConfig::default(), 10, &mut |_| 0).unwrap();
+        let p = sample_tcn_pairs(&TcnConfig::default(), 10, &mut |_| 0).unwrap();
         assert!(loss.forward(&embs, &[p.clone(), p.clone()]).is_ok());
         assert!(matches!(loss.forward(&embs, std::slice::from_ref(&p)), Err(VirlError::InvalidInput(_))));
-        let other = sample_pairs(&TcnConfig::default(), 11, &mut |_| 0).unwrap();
+        let other = sample_tcn_pairs(&TcnConfig::default(), 11, &mut |_| 0).unwrap();
         assert!(matches!(loss.forward(&embs, &[p.clone(), other]), Err(VirlError::InvalidInput(_))));
         let bad = TcnPairs { t: 10, positives: vec![[0, 10]], negatives: vec![] };
         assert!(matches!(loss.forward(&embs, &[p, bad]), Err(VirlError::InvalidInput(_))));

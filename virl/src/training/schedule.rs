@@ -37,9 +37,8 @@ pub struct TrainSchedule {
 impl TrainSchedule {
     /// The schedule of a method's preset.
     pub fn preset(method: MethodName, preset: Preset) -> Self {
-        let paper_steps = match method {
-            MethodName::Virl | MethodName::Xirl => 4000,
-        };
+        // XIRL's LIFS config doubles the iterations
+        let paper_steps = if method == MethodName::Lifs { 8000 } else { 4000 };
         match preset {
             Preset::Paper => Self {
                 batch_videos: 4,
