@@ -297,7 +297,9 @@ def peak_rss_mib():
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--config", required=True, help="config + schedule JSON file (encoder_speed --print-config)")
+    ap.add_argument(
+        "--config", required=True, help="config + schedule JSON file (encoder_speed --print-config)"
+    )
     ap.add_argument("--preset", default="custom", help="label for the output")
     ap.add_argument("--frames", type=int, default=64, help="inference batch (frames)")
     ap.add_argument("--iters", type=int, default=5, help="timed iterations after 1 warm-up")

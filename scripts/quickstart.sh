@@ -36,13 +36,16 @@ if [ "$PRETRAIN_STEPS" -gt 0 ]; then
     ENCODER="$OUT/encoder-$PRETRAIN_STEPS"
 fi
 echo "== 2. the learned reward ($ENCODER) on the held-out $EMBODIMENT's 3-debris demos"
-$VIRL eval-reward --encoder "$ENCODER" --data "$DEMOS" --embodiments "$EMBODIMENT" --debris 3 --json \
-    > "$OUT/reward_eval.json"
+$VIRL eval-reward --encoder "$ENCODER" --data "$DEMOS" --embodiments "$EMBODIMENT" --debris 3 \
+    --partial-progress 10 --rollout-embodiment "$EMBODIMENT" --rollout-debris 3 > "$OUT/reward_eval.json"
 python3 -c "
 import json; d = json.load(open('$OUT/reward_eval.json'))
 print(f\"   {d['videos']} videos: Spearman(reward, time) {d['spearman_reward_time']:.3f}, \"
       f\"last frame above first {d['last_above_first']:.0%}, alignment Kendall tau {d['kendall_tau']:.3f}, \"
-      f\"{d['reward_frames_per_s']:.0f} frames/s\")"
+      f\"{d['reward_frames_per_s']:.0f} frames/s\")
+p = d['partial_progress']
+print(f\"   expert stopped after k = 0..3 debris: Kendall tau(k, reward) {p['kendall_tau']:.3f}, \"
+      f\"mean reward per k {[round(r, 3) if r is not None else None for r in p['mean_reward_per_k']]}\")"
 
 # shellcheck source=scripts/python_env.sh
 source scripts/python_env.sh

@@ -9,6 +9,7 @@ mod config;
 mod demos;
 mod env;
 mod error;
+mod jobs;
 mod reward_model;
 mod vec_env;
 
@@ -29,6 +30,10 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<reward_model::PyRewardModel>()?;
     m.add_function(wrap_pyfunction!(demos::generate_demos, m)?)?;
     m.add_function(wrap_pyfunction!(demos::read_video, m)?)?;
+    m.add_function(wrap_pyfunction!(jobs::pretrain, m)?)?;
+    m.add_function(wrap_pyfunction!(jobs::eval_reward, m)?)?;
+    m.add_function(wrap_pyfunction!(jobs::rollout, m)?)?;
+    m.add("METHODS", virl::MethodName::ALL.map(virl::MethodName::as_str).to_vec())?;
     m.add("BUILTIN_ENCODERS", virl::builtin_encoders::NAMES.to_vec())?;
     m.add("MAX_DEBRIS", MAX_DEBRIS)?;
     m.add("EMBODIMENTS", names(Embodiment::ALL, Embodiment::name))?;

@@ -1,7 +1,7 @@
 //! GraphIRL interaction network parity with a torch twin of the reference: fixture from
 //! `tests/fixtures/gen_interaction_network.py`.
 
-use std::path::Path;
+mod common;
 
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::{VarBuilder, VarMap};
@@ -14,13 +14,9 @@ struct Fixture {
 }
 
 fn load() -> Fixture {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/interaction_network.safetensors");
-    let bytes = std::fs::read(&path).unwrap();
-    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
-    let meta = meta.metadata().clone().unwrap();
+    let (vb, meta) = common::safetensors_fixture("interaction_network.safetensors");
     let embedding_dim = serde_json::from_str(&meta["embedding_dim"]).unwrap();
     let sizes = serde_json::from_str(&meta["sizes"]).unwrap();
-    let vb = VarBuilder::from_buffered_safetensors(bytes, DType::F32, &Device::Cpu).unwrap();
     Fixture { vb, embedding_dim, sizes }
 }
 

@@ -2,23 +2,16 @@
 //! transcription of XIRL's `trainers/lifs.py` and torch's `F.interpolate`:
 //! `tests/fixtures/gen_tcn_lifs.py` -> `tests/fixtures/tcn_lifs_reference.json`.
 
-use std::path::Path;
+mod common;
 
 use candle_core::{Device, Tensor, Var};
 use serde_json::Value;
 use virl::{interpolate_bilinear, LifsConfig, LifsLoss};
 
+use common::{floats, usizes};
+
 fn fixture() -> Value {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/tcn_lifs_reference.json");
-    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
-}
-
-fn floats(v: &Value) -> Vec<f32> {
-    v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap() as f32).collect()
-}
-
-fn usizes(v: &Value) -> Vec<usize> {
-    v.as_array().unwrap().iter().map(|x| x.as_u64().unwrap() as usize).collect()
+    common::json_fixture("tcn_lifs_reference.json")
 }
 
 fn assert_close(name: &str, what: &str, got: &[f32], want: &[f32], rel: f32) {

@@ -1,23 +1,16 @@
 //! TCN loss and pair sampler against an independent float64 transcription of XIRL's
 //! `trainers/tcn.py`: `tests/fixtures/gen_tcn_lifs.py` -> `tests/fixtures/tcn_lifs_reference.json`.
 
-use std::path::Path;
+mod common;
 
 use candle_core::{Device, Var};
 use serde_json::Value;
 use virl::{sample_tcn_pairs, TcnConfig, TcnLoss, TcnPairs};
 
+use common::{floats, usizes};
+
 fn fixture() -> Value {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/tcn_lifs_reference.json");
-    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
-}
-
-fn floats(v: &Value) -> Vec<f32> {
-    v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap() as f32).collect()
-}
-
-fn usizes(v: &Value) -> Vec<usize> {
-    v.as_array().unwrap().iter().map(|x| x.as_u64().unwrap() as usize).collect()
+    common::json_fixture("tcn_lifs_reference.json")
 }
 
 fn config(c: &Value) -> TcnConfig {

@@ -1,7 +1,7 @@
 //! LIFS U-Net decoder, ResNet stage features and bilinear interpolation parity with a torch twin
 //! of XIRL's reference: fixture from `tests/fixtures/gen_unet_decoder.py`.
 
-use std::path::Path;
+mod common;
 
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::{VarBuilder, VarMap};
@@ -14,13 +14,9 @@ struct Fixture {
 }
 
 fn load() -> Fixture {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/unet_decoder.safetensors");
-    let bytes = std::fs::read(&path).unwrap();
-    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
-    let meta = meta.metadata().clone().unwrap();
+    let (vb, meta) = common::safetensors_fixture("unet_decoder.safetensors");
     let resnet = serde_json::from_str(&meta["resnet"]).unwrap();
     let interp_sizes = serde_json::from_str(&meta["interp_sizes"]).unwrap();
-    let vb = VarBuilder::from_buffered_safetensors(bytes, DType::F32, &Device::Cpu).unwrap();
     Fixture { vb, resnet, interp_sizes }
 }
 

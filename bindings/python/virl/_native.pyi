@@ -12,6 +12,7 @@ __all__ = [
     "EMBODIMENTS",
     "LAYOUTS",
     "MAX_DEBRIS",
+    "METHODS",
     "REWARDS",
     "VARIANTS",
     "Env",
@@ -20,8 +21,11 @@ __all__ = [
     "RewardModel",
     "VecEnv",
     "__version__",
+    "eval_reward",
     "generate_demos",
+    "pretrain",
     "read_video",
+    "rollout",
 ]
 
 __version__: str
@@ -33,6 +37,7 @@ DEBRIS_SHAPES: list[str]
 COLOURS: list[str]
 REWARDS: list[str]
 BUILTIN_ENCODERS: list[str]
+METHODS: list[str]
 
 def generate_demos(
     out: str,
@@ -47,6 +52,9 @@ def generate_demos(
     progress: Any = None,
 ) -> str: ...
 def read_video(path: str) -> tuple[NDArray[np.uint8], str | None]: ...
+def pretrain(spec_json: str) -> str: ...
+def eval_reward(spec_json: str) -> str: ...
+def rollout(spec_json: str) -> str: ...
 
 @final
 class RewardModel:

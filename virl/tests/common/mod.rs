@@ -44,3 +44,31 @@ pub fn graphs(size: usize, phases: &[f32], debris: usize) -> Vec<FrameGraph> {
         })
         .collect()
 }
+
+/// A committed JSON fixture of `tests/fixtures/`.
+pub fn json_fixture(name: &str) -> serde_json::Value {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures").join(name);
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+/// A committed safetensors fixture of `tests/fixtures/`: its tensors and its metadata strings.
+pub fn safetensors_fixture(name: &str) -> (candle_nn::VarBuilder<'static>, std::collections::HashMap<String, String>) {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures").join(name);
+    let bytes = std::fs::read(&path).unwrap();
+    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+    let meta = meta.metadata().clone().unwrap_or_default();
+    let vb =
+        candle_nn::VarBuilder::from_buffered_safetensors(bytes, candle_core::DType::F32, &candle_core::Device::Cpu)
+            .unwrap();
+    (vb, meta)
+}
+
+/// A JSON array of numbers as f32.
+pub fn floats(v: &serde_json::Value) -> Vec<f32> {
+    v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap() as f32).collect()
+}
+
+/// A JSON array of non-negative integers.
+pub fn usizes(v: &serde_json::Value) -> Vec<usize> {
+    v.as_array().unwrap().iter().map(|x| x.as_u64().unwrap() as usize).collect()
+}

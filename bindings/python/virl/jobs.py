@@ -1,0 +1,49 @@
+"""The jobs of the ``virl`` command-line tool from Python, run by the same Rust code (GIL
+released): pretraining of any method, reward evaluation and learned-reward rollouts::
+
+    import virl.jobs
+
+    summary = virl.jobs.pretrain(data="data/demos", out="runs/xirl", method="xirl", preset="small",
+                                 holdout="gripper", debris=[2], steps=300)
+    report = virl.jobs.eval_reward(encoder="runs/xirl", data="data/demos", embodiments=["gripper"],
+                                   debris=[3], env={"embodiment": "gripper", "debris": 3,
+                                                    "partial_progress_layouts": 20})
+    report["partial_progress"]["kendall_tau"]
+
+Keywords are the fields of the Rust specs (``virl::PretrainSpec``,
+``virl::evaluation::EvalRewardSpec``, ``RolloutSpec``; unknown keywords are an ``InputError``
+naming them); each returns the JSON report as a dict, the same object the command prints.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from typing import Any
+
+from virl import _native
+
+__all__ = ["eval_reward", "pretrain", "rollout"]
+
+
+def _spec(kwargs: dict[str, Any]) -> str:
+    return json.dumps({k: os.fspath(v) if isinstance(v, os.PathLike) else v for k, v in kwargs.items()})
+
+
+def pretrain(**spec: Any) -> dict[str, Any]:
+    """Pretrains (or resumes) an encoder; required: ``data``, ``out``, ``method``, ``preset``."""
+    result: dict[str, Any] = json.loads(_native.pretrain(_spec(spec)))
+    return result
+
+
+def eval_reward(**spec: Any) -> dict[str, Any]:
+    """Evaluates a learned reward; required: ``encoder``."""
+    result: dict[str, Any] = json.loads(_native.eval_reward(_spec(spec)))
+    return result
+
+
+def rollout(**spec: Any) -> dict[str, Any]:
+    """Simulator episodes scored by a learned reward; required: ``embodiment``, ``debris``,
+    ``variant``, ``policy``, ``episodes``, ``seed``."""
+    result: dict[str, Any] = json.loads(_native.rollout(_spec(spec)))
+    return result

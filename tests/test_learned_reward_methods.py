@@ -1,0 +1,87 @@
+"""reward="learned": an encoder of every method, pretrained from Python with the same Rust code as
+``virl pretrain`` (``virl.jobs``), scores the env's frames as its RewardModel does by hand;
+reward="virl" refuses a baseline's folder; eval_reward and rollout run from the wheel."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import virl
+import virl.demos
+import virl.jobs
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("demos")
+    virl.demos.generate(
+        out,
+        embodiments=["shortstick", "longstick"],
+        debris=[1],
+        episodes=3,
+        valid_fraction=0.34,
+        size=32,
+        seed=1,
+    )
+    return out
+
+
+@pytest.mark.parametrize("method", virl._native.METHODS)
+def test_every_method_trains_from_python_and_gives_the_env_its_reward(
+    demos: Path, tmp_path: Path, method: str
+) -> None:
+    out = tmp_path / method
+    summary = virl.jobs.pretrain(data=demos, out=out, method=method, preset="tiny", steps=2, eval_every=2)
+    assert summary["method"] == method and summary["steps"] == 2
+    again = virl.jobs.pretrain(data=demos, out=out, method=method, preset="tiny", steps=3, eval_every=2)
+    assert again["resumed_at"] == 2
+
+    model = virl.RewardModel(str(out))
+    assert model.method == method
+    env = gym.make("VIRL-SweepToGoal-1debris", reward="learned", encoder=str(out), embodiment="shortstick")
+    twin = gym.make(
+        "VIRL-SweepToGoal-1debris", embodiment="shortstick", frame_size=model.render_size_px, with_boxes=True
+    )
+    env.reset(seed=5)
+    twin.reset(seed=5)
+    got, frames, boxes = [], [], []
+    for _ in range(3):
+        a = np.array([1.0, 0.2, 0.0], dtype=np.float32)
+        _, r, _, _, _ = env.step(a)
+        _, _, _, _, info = twin.step(a)
+        got.append(r)
+        frames.append(twin.unwrapped.native.render())  # type: ignore[attr-defined]
+        boxes.append(info["object_boxes"])
+    np.testing.assert_allclose(got, model.rewards(np.stack(frames), boxes), rtol=1e-5, atol=1e-6)
+
+    if method != "virl":
+        with pytest.raises(virl.EncoderError, match=f"{method} encoder, not virl"):
+            gym.make("VIRL-SweepToGoal-1debris", reward="virl", encoder=str(out))
+
+    report = virl.jobs.eval_reward(
+        encoder=str(out), env={"embodiment": "shortstick", "debris": 1, "partial_progress_layouts": 1}
+    )
+    assert report["method"] == method and report["partial_progress"]["episodes"] == 2
+    roll = virl.jobs.rollout(
+        encoder=str(out),
+        embodiment="shortstick",
+        debris=1,
+        variant="standard",
+        policy="expert",
+        episodes=1,
+        seed=0,
+    )
+    assert roll["method"] == method and roll["per_episode"][0]["steps"] > 0
+
+
+def test_bad_job_specs_are_input_errors(tmp_path: Path) -> None:
+    with pytest.raises(virl.InputError, match="unknown field `stepz`"):
+        virl.jobs.pretrain(data=tmp_path, out=tmp_path / "o", method="virl", preset="tiny", stepz=3)
+    with pytest.raises(virl.InputError, match="unknown variant `sirl`"):
+        virl.jobs.pretrain(data=tmp_path, out=tmp_path / "o", method="sirl", preset="tiny")
+    with pytest.raises(virl.EncoderError):
+        virl.jobs.eval_reward(encoder=str(tmp_path / "missing"), env={"embodiment": "gripper", "debris": 1})
