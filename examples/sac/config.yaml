@@ -9,6 +9,7 @@ base:
     reward: env              # env: the env's own (dense) reward; virl: the learned reward
     encoder: null            # with reward virl: builtin:<embodiment> or a checkpoint path
     frame_stack: 3           # XIRL stacks 3 state vectors
+    reward_scale: 1.0        # the training reward times this (eval returns stay unscaled)
     kwargs: {}               # any other gym.make_vec keyword (layout, variant, ...)
   collector:
     total_steps: 500000
@@ -22,7 +23,13 @@ base:
     activation: relu
     log_std_min: -5.0
     log_std_max: 2.0
+    critic_hidden_sizes: null  # null: hidden_sizes
+    critic_norm: null        # null, layer_norm (DroQ-style) or batch_renorm (CrossQ)
+    critic_dropout: null     # dropout in the critics' hidden layers (DroQ: 0.01)
+    batch_renorm_warmup: 10000  # updates before BatchRenorm uses its running statistics
   optim:
+    loss: sac                # sac (SACLoss + target critics) or crossq (CrossQLoss, no targets)
+    n_steps: 1               # n-step returns (TorchRL's MultiStepTransform)
     batch_size: 1024
     utd_ratio: 1.0           # gradient updates per env step
     lr_actor: 1.0e-4
@@ -32,7 +39,10 @@ base:
     gamma: 0.99
     tau: 0.005
     target_update_period: 2  # soft target update every this many updates
-    alpha_init: 0.1          # learned; target entropy -|A|
+    alpha_init: 0.1          # learned
+    target_entropy: auto     # auto: -|A|
+    policy_delay: 1          # actor and temperature step every this many critic updates
+    adam_beta1: 0.9
     loss_function: l2
     deactivate_vmap: false   # SACLoss: loop over the twin critics instead of torch.vmap
   eval:

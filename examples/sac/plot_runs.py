@@ -10,6 +10,7 @@ Each run folder holds the ``results.json`` that ``train_sac.py`` writes.
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 from pathlib import Path
 from typing import Any
@@ -27,7 +28,13 @@ def load_group(spec: str) -> tuple[str, list[dict[str, Any]]]:
         path = Path(d) / "results.json"
         if not path.is_file():
             raise SystemExit(f"{path}: no results.json (did the run finish?)")
-        runs.append(json.loads(path.read_text()))
+        run = json.loads(path.read_text())
+        # Wall time of each evaluation (metrics.csv), for the curve against wall time.
+        metrics = Path(d) / "metrics.csv"
+        if metrics.is_file():
+            with metrics.open(newline="") as f:
+                run["wall_curve"] = [float(r["wall_s"]) for r in csv.DictReader(f)]
+        runs.append(run)
     return label, runs
 
 
@@ -52,9 +59,15 @@ def table(groups: list[tuple[str, list[dict[str, Any]]]], random: dict[str, Any]
 
 
 def plot(
-    groups: list[tuple[str, list[dict[str, Any]]]], random: dict[str, Any] | None, out: Path, title: str
+    groups: list[tuple[str, list[dict[str, Any]]]],
+    random: dict[str, Any] | None,
+    out: Path,
+    title: str,
+    paper: list[dict[str, Any]] | None = None,
 ) -> bool:
-    """Mean curve and min-max band per group; False when matplotlib is missing."""
+    """Two panels, eval_score against env steps and against wall minutes: mean curve and
+    min-max band per group, the paper preset's first points (``paper``) dotted, the random policy
+    as a line; False when matplotlib is missing."""
     try:
         import matplotlib
 
@@ -62,23 +75,32 @@ def plot(
         import matplotlib.pyplot as plt
     except ImportError:
         return False
-    fig, ax = plt.subplots(figsize=(7, 4.2), dpi=120)
-    for label, runs in groups:
-        steps = np.array([s for s, _ in runs[0]["curve"]])
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.4), dpi=110, sharey=True)
+    series = [(label, runs, "-") for label, runs in groups]
+    if paper:
+        series.append(("paper preset (first steps)", paper, ":"))
+    for label, runs, ls in series:
         n = min(len(r["curve"]) for r in runs)
+        steps = np.array([s for s, _ in runs[0]["curve"][:n]])
         scores = np.array([[v for _, v in r["curve"][:n]] for r in runs])
-        steps = steps[:n]
-        line = ax.plot(steps, scores.mean(0), marker="o", label=f"{label} ({len(runs)} seeds)")[0]
+        line = axes[0].plot(steps, scores.mean(0), ls=ls, marker="o", ms=3, label=f"{label} ({len(runs)} seeds)")[0]
+        color = line.get_color()
         if len(runs) > 1:
-            ax.fill_between(steps, scores.min(0), scores.max(0), color=line.get_color(), alpha=0.2)
-    if random is not None:
-        ax.axhline(random["eval_score_mean"], color="grey", linestyle="--", label="random policy")
-    ax.set_xlabel("environment steps")
-    ax.set_ylabel("mean eval_score (deterministic policy)")
-    ax.set_ylim(-0.02, 1.02)
-    ax.set_title(title)
-    ax.grid(alpha=0.3)
-    ax.legend(loc="upper left")
+            axes[0].fill_between(steps, scores.min(0), scores.max(0), color=color, alpha=0.2)
+        if all("wall_curve" in r for r in runs):
+            wall = np.array([r["wall_curve"][:n] for r in runs]).mean(0) / 60
+            axes[1].plot(wall, scores.mean(0), ls=ls, marker="o", ms=3, color=color)
+            if len(runs) > 1:
+                axes[1].fill_between(wall, scores.min(0), scores.max(0), color=color, alpha=0.2)
+    for ax, xlabel in zip(axes, ("environment steps", "wall minutes (mean over seeds)"), strict=True):
+        if random is not None:
+            ax.axhline(random["eval_score_mean"], color="grey", linestyle="--", label="random policy")
+        ax.set_xlabel(xlabel)
+        ax.set_ylim(-0.02, 1.02)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("mean eval_score (deterministic policy)")
+    axes[0].legend(loc="upper left", fontsize=8)
+    fig.suptitle(title)
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.tmp.png")
@@ -92,13 +114,15 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--run", action="append", required=True, help="LABEL=DIR[,DIR...] (repeatable)")
     p.add_argument("--random", type=Path, help="random_baseline.py's JSON")
+    p.add_argument("--paper", help="DIR[,DIR...] of paper-preset runs, drawn dotted")
     p.add_argument("--out", type=Path, required=True, help="PNG to write")
     p.add_argument("--title", default="SAC on Sweep-to-Goal")
     args = p.parse_args()
     groups = [load_group(s) for s in args.run]
     random = json.loads(args.random.read_text()) if args.random else None
-    print(table(groups, random))
-    if plot(groups, random, args.out, args.title):
+    paper = load_group(f"paper={args.paper}")[1] if args.paper else None
+    print(table(groups + ([("paper preset", paper)] if paper else []), random))
+    if plot(groups, random, args.out, args.title, paper):
         print(f"plot: {args.out}")
     else:
         print("matplotlib is not installed: no plot")

@@ -41,6 +41,7 @@ from utils import (  # noqa: E402
     make_collector,
     make_environment,
     make_loss_module,
+    make_multi_step,
     make_optimizer,
     make_replay_buffer,
     make_sac_agent,
@@ -227,6 +228,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     loss_module, target_updater = make_loss_module(cfg, model)
     optimizers = make_optimizer(cfg, loss_module)
     replay_buffer = make_replay_buffer(cfg)
+    multi_step = make_multi_step(cfg)
 
     total_steps = int(cfg["collector"]["total_steps"])
     init_random = int(cfg["collector"]["init_random_steps"])
@@ -235,6 +237,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     eval_seed = seed + int(cfg["eval"]["seed_offset"])
     utd = float(cfg["optim"]["utd_ratio"])
     target_period = int(cfg["optim"]["target_update_period"])
+    policy_delay = int(cfg["optim"].get("policy_delay", 1))
 
     st: dict[str, Any] = {
         "env_steps": 0,
@@ -305,26 +308,33 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         save_checkpoint(ckpt_path, payload)
 
     for data in collector:
-        data = data.reshape(-1)
-        replay_buffer.extend(data)
         n = data.numel()
+        train_returns += episode_returns(data)
+        if multi_step is not None:
+            data = multi_step.inv(data)  # [num_envs, time]; None until n steps are held
+        if data is not None:
+            replay_buffer.extend(data.reshape(-1))
         prev = st["env_steps"]
         st["env_steps"] += n
-        train_returns += episode_returns(data)
 
         if st["env_steps"] >= init_random:
             st["update_credit"] += utd * n
             while st["update_credit"] >= 1.0:
                 st["update_credit"] -= 1.0
                 loss_td = loss_module(replay_buffer.sample())
-                loss = loss_td["loss_actor"] + loss_td["loss_qvalue"] + loss_td["loss_alpha"]
+                # The actor and the temperature step every `policy_delay` critic updates.
+                update_actor = st["updates"] % policy_delay == 0
+                loss = loss_td["loss_qvalue"]
+                if update_actor:
+                    loss = loss + loss_td["loss_actor"] + loss_td["loss_alpha"]
                 for opt in optimizers.values():
                     opt.zero_grad(set_to_none=True)
                 loss.backward()
-                for opt in optimizers.values():
-                    opt.step()
+                for name, opt in optimizers.items():
+                    if update_actor or name == "critic":
+                        opt.step()
                 st["updates"] += 1
-                if st["updates"] % target_period == 0:
+                if target_updater is not None and st["updates"] % target_period == 0:
                     target_updater.step()
                 losses.append(
                     torch.stack(

@@ -29,13 +29,15 @@ from torchrl.envs import (
     DoubleToFloat,
     EnvBase,
     GymWrapper,
+    MultiStepTransform,
+    RewardScaling,
     RewardSum,
     StepCounter,
     TransformedEnv,
 )
 from torchrl.envs.libs.gym import default_info_dict_reader
-from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
-from torchrl.objectives import SACLoss, SoftUpdate
+from torchrl.modules import MLP, BatchRenorm1d, ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.objectives import CrossQLoss, LossModule, SACLoss, SoftUpdate
 
 import virl  # noqa: F401  (registers the VIRL-SweepToGoal-* ids)
 
@@ -72,10 +74,13 @@ def env_maker(cfg: Config, num_envs: int, learned_reward: bool = True) -> GymWra
     return env
 
 
-def apply_env_transforms(env: EnvBase, frame_stack: int) -> TransformedEnv:
-    """Step counter, float32, episode return and XIRL's 3-frame stack of the state vector
-    (at a reset the first state fills the stack)."""
+def apply_env_transforms(env: EnvBase, frame_stack: int, reward_scale: float = 1.0) -> TransformedEnv:
+    """Step counter, float32, episode return (unscaled), the reward times ``reward_scale`` (what
+    the learner sees; training env only) and XIRL's 3-frame stack of the state vector (at a
+    reset the first state fills the stack)."""
     transforms: list[Any] = [StepCounter(), DoubleToFloat(), RewardSum()]
+    if reward_scale != 1.0:
+        transforms.append(RewardScaling(loc=0.0, scale=reward_scale))
     if frame_stack > 1:
         transforms.append(CatFrames(N=frame_stack, dim=-1, in_keys=["observation"]))
     return TransformedEnv(env, Compose(*transforms))
@@ -86,7 +91,8 @@ def make_environment(cfg: Config) -> tuple[TransformedEnv, TransformedEnv]:
     episode, so an evaluation is a single batched rollout). Evaluation reports ``eval_score`` and
     uses the env's own reward for its returns, so it never pays for the learned reward."""
     stack = int(cfg["env"]["frame_stack"])
-    train_env = apply_env_transforms(env_maker(cfg, int(cfg["collector"]["num_envs"])), stack)
+    scale = float(cfg["env"].get("reward_scale", 1.0))
+    train_env = apply_env_transforms(env_maker(cfg, int(cfg["collector"]["num_envs"])), stack, scale)
     eval_env = apply_env_transforms(env_maker(cfg, int(cfg["eval"]["episodes"]), learned_reward=False), stack)
     return train_env, eval_env
 
@@ -121,6 +127,18 @@ def make_collector(
         device="cpu",
         auto_register_policy_transforms=False,  # the actor is a plain MLP: no InitTracker needed
     )
+
+
+def make_multi_step(cfg: Config) -> MultiStepTransform | None:
+    """``optim.n_steps``-step returns (``None`` for 1): TorchRL's replay-buffer transform, applied
+    to each collected batch (``[num_envs, time]``) before it is stored; it sums the discounted
+    rewards up to an episode's end and writes ``steps_to_next_obs``, which the TD(0) estimator
+    uses to discount the bootstrap by ``gamma ** steps``. It keeps the last ``n`` steps of each
+    env between batches, so a stored transition lags ``n`` steps behind the env."""
+    n = int(cfg["optim"].get("n_steps", 1))
+    if n <= 1:
+        return None
+    return MultiStepTransform(n_steps=n, gamma=float(cfg["optim"]["gamma"]))
 
 
 def make_replay_buffer(cfg: Config) -> TensorDictReplayBuffer:
@@ -159,6 +177,43 @@ def activation_class(name: str) -> type[nn.Module]:
     return classes[name]
 
 
+class InputNorm(nn.Module):
+    """``net(norm(cat(inputs)))``: the critic's inputs concatenated, then normalised."""
+
+    def __init__(self, norm: nn.Module, net: nn.Module) -> None:
+        super().__init__()
+        self.norm = norm
+        self.net = net
+
+    def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
+        return self.net(self.norm(torch.cat(inputs, dim=-1)))
+
+
+def batch_renorm_kwargs(net_cfg: Config) -> dict[str, Any]:
+    return {"momentum": 0.01, "warmup_steps": int(net_cfg.get("batch_renorm_warmup", 10000))}
+
+
+def critic_norm_kwargs(net_cfg: Config) -> dict[str, Any]:
+    """``MLP`` keywords for the critics' hidden layers (``Linear -> Dropout -> norm -> act``):
+    ``network.critic_norm`` null, ``layer_norm`` (DroQ with ``critic_dropout``) or
+    ``batch_renorm`` (CrossQ)."""
+    norm = net_cfg.get("critic_norm")
+    hidden = [int(h) for h in net_cfg.get("critic_hidden_sizes") or net_cfg["hidden_sizes"]]
+    kwargs: dict[str, Any] = {}
+    if norm == "layer_norm":
+        kwargs["norm_class"] = nn.LayerNorm
+        kwargs["norm_kwargs"] = [{"normalized_shape": h} for h in hidden]
+    elif norm == "batch_renorm":
+        kwargs["norm_class"] = BatchRenorm1d
+        kwargs["norm_kwargs"] = [{"num_features": h, **batch_renorm_kwargs(net_cfg)} for h in hidden]
+    elif norm is not None:
+        raise ValueError(f"network.critic_norm must be null, layer_norm or batch_renorm, got {norm!r}")
+    dropout = net_cfg.get("critic_dropout")
+    if dropout:
+        kwargs["dropout"] = float(dropout)
+    return kwargs
+
+
 def make_sac_agent(cfg: Config, train_env: EnvBase) -> tuple[nn.ModuleList, ProbabilisticActor]:
     """``TanhNormal`` actor and one critic template (``SACLoss`` makes the twin copies)."""
     net_cfg = cfg["network"]
@@ -185,7 +240,17 @@ def make_sac_agent(cfg: Config, train_env: EnvBase) -> tuple[nn.ModuleList, Prob
         default_interaction_type=InteractionType.RANDOM,
         return_log_prob=False,
     )
-    qvalue_net = MLP(in_features=obs_dim + action_dim, out_features=1, num_cells=hidden, activation_class=act)
+    critic_hidden = [int(h) for h in net_cfg.get("critic_hidden_sizes") or hidden]
+    qvalue_net = MLP(
+        in_features=obs_dim + action_dim,
+        out_features=1,
+        num_cells=critic_hidden,
+        activation_class=act,
+        **critic_norm_kwargs(net_cfg),
+    )
+    if net_cfg.get("critic_norm") == "batch_renorm":
+        # CrossQ: also normalise the critic's input (observation and action).
+        qvalue_net = InputNorm(BatchRenorm1d(obs_dim + action_dim, **batch_renorm_kwargs(net_cfg)), qvalue_net)
     qvalue = ValueOperator(module=qvalue_net, in_keys=["observation", "action"])
     return nn.ModuleList([actor, qvalue]), actor
 
@@ -195,35 +260,58 @@ def make_sac_agent(cfg: Config, train_env: EnvBase) -> tuple[nn.ModuleList, Prob
 # -----------------------
 
 
-def make_loss_module(cfg: Config, model: nn.ModuleList) -> tuple[SACLoss, SoftUpdate]:
-    """SAC (no state-value net), twin critics with target copies, learned temperature with
-    target entropy ``-|A|``; bootstraps through truncation (the env never terminates)."""
+def target_entropy(opt: Config) -> str | float:
+    value = opt.get("target_entropy", "auto")
+    return value if value == "auto" else float(value)
+
+
+def make_loss_module(cfg: Config, model: nn.ModuleList) -> tuple[LossModule, SoftUpdate | None]:
+    """``optim.loss``: ``sac`` (TorchRL's ``SACLoss``: no state-value net, twin critics with
+    target copies updated by ``SoftUpdate``) or ``crossq`` (TorchRL's ``CrossQLoss``: no target
+    critics, the batch-renormed critics see the current and next batch in one forward pass; no
+    target updater). Both learn the temperature towards ``optim.target_entropy`` (``auto``:
+    ``-|A|``) and bootstrap through truncation (the env never terminates)."""
     opt = cfg["optim"]
-    loss_module = SACLoss(
-        actor_network=model[0],
-        qvalue_network=model[1],
-        num_qvalue_nets=2,
-        loss_function=str(opt["loss_function"]),
-        alpha_init=float(opt["alpha_init"]),
-        target_entropy="auto",
-        delay_actor=False,
-        delay_qvalue=True,
-        deactivate_vmap=bool(opt.get("deactivate_vmap", False)),
-    )
+    kind = str(opt.get("loss", "sac"))
+    if kind == "sac":
+        loss_module: LossModule = SACLoss(
+            actor_network=model[0],
+            qvalue_network=model[1],
+            num_qvalue_nets=2,
+            loss_function=str(opt["loss_function"]),
+            alpha_init=float(opt["alpha_init"]),
+            target_entropy=target_entropy(opt),
+            delay_actor=False,
+            delay_qvalue=True,
+            deactivate_vmap=bool(opt.get("deactivate_vmap", False)),
+        )
+    elif kind == "crossq":
+        loss_module = CrossQLoss(
+            actor_network=model[0],
+            qvalue_network=model[1],
+            num_qvalue_nets=2,
+            loss_function=str(opt["loss_function"]),
+            alpha_init=float(opt["alpha_init"]),
+            target_entropy=target_entropy(opt),
+            deactivate_vmap=bool(opt.get("deactivate_vmap", False)),
+        )
+    else:
+        raise ValueError(f"optim.loss must be sac or crossq, got {kind!r}")
     loss_module.make_value_estimator(gamma=float(opt["gamma"]))
-    return loss_module, SoftUpdate(loss_module, tau=float(opt["tau"]))
+    updater = SoftUpdate(loss_module, tau=float(opt["tau"])) if kind == "sac" else None
+    return loss_module, updater
 
 
-def make_optimizer(cfg: Config, loss_module: SACLoss) -> dict[str, optim.Adam]:
+def make_optimizer(cfg: Config, loss_module: LossModule) -> dict[str, optim.Adam]:
     """One Adam each for the actor, the critics and the temperature."""
     opt = cfg["optim"]
     actor_params = list(loss_module.actor_network_params.flatten_keys().values())
     critic_params = list(loss_module.qvalue_network_params.flatten_keys().values())
-    eps = float(opt["adam_eps"])
+    kw = {"eps": float(opt["adam_eps"]), "betas": (float(opt.get("adam_beta1", 0.9)), 0.999)}
     return {
-        "actor": optim.Adam(actor_params, lr=float(opt["lr_actor"]), eps=eps),
-        "critic": optim.Adam(critic_params, lr=float(opt["lr_critic"]), eps=eps),
-        "alpha": optim.Adam([loss_module.log_alpha], lr=float(opt["lr_alpha"]), eps=eps),
+        "actor": optim.Adam(actor_params, lr=float(opt["lr_actor"]), **kw),
+        "critic": optim.Adam(critic_params, lr=float(opt["lr_critic"]), **kw),
+        "alpha": optim.Adam([loss_module.log_alpha], lr=float(opt["lr_alpha"]), **kw),
     }
 
 
@@ -366,6 +454,7 @@ __all__ = [
     "make_collector",
     "make_environment",
     "make_loss_module",
+    "make_multi_step",
     "make_optimizer",
     "make_replay_buffer",
     "make_sac_agent",
