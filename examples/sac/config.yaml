@@ -10,6 +10,7 @@ base:
     encoder: null            # with reward virl: builtin:<embodiment> or a checkpoint path
     frame_stack: 3           # XIRL stacks 3 state vectors
     reward_scale: 1.0        # the training reward times this (eval returns stay unscaled)
+    action_range: full       # the actor's bounds: full ([-1, 1]) or unsaturated (utils.UNSATURATED_RANGE)
     kwargs: {}               # any other gym.make_vec keyword (layout, variant, ...)
   collector:
     total_steps: 500000
@@ -40,7 +41,7 @@ base:
     tau: 0.005
     target_update_period: 2  # soft target update every this many updates
     alpha_init: 0.1          # learned
-    target_entropy: auto     # auto: -|A|
+    target_entropy: auto     # auto: -|A| (shifted for narrower actor bounds, see utils.target_entropy)
     policy_delay: 1          # actor and temperature step every this many critic updates
     adam_beta1: 0.9
     loss_function: l2

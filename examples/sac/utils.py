@@ -214,6 +214,31 @@ def critic_norm_kwargs(net_cfg: Config) -> dict[str, Any]:
     return kwargs
 
 
+#: The unsaturated part of each action component (envs/src/embodiment.rs): the drive target speed
+#: is ``clip(a0, -0.8, 0.8)``, the yaw rate ``clamp(40 * a1, -2.5, 2.5)`` (so ``|a1| > 0.0625`` is
+#: all the same full turn), the finger target ``clip(pi/8 - a2, 0, pi/8)`` (``a2`` outside
+#: ``[0, pi/8]`` is fully open or closed).
+UNSATURATED_RANGE = {"drive": (-0.8, 0.8), "turn": (-2.5 / 40.0, 2.5 / 40.0), "grip": (0.0, math.pi / 8)}
+
+
+def action_bounds(cfg: Config, action_spec: Any) -> tuple[torch.Tensor, torch.Tensor]:
+    """The actor's ``TanhNormal`` bounds. ``env.action_range: full`` is the env's box
+    ``[-1, 1]^|A|``; ``unsaturated`` bounds each component to the range where the env's command
+    still changes (``UNSATURATED_RANGE``): every command the env can tell apart stays reachable,
+    but the policy's noise and its tanh are spent where they make a difference (a full-range
+    policy's turn is bang-bang for all but 6% of its range)."""
+    low = action_spec.space.low.clone().float()
+    high = action_spec.space.high.clone().float()
+    kind = cfg["env"].get("action_range", "full")
+    if kind == "unsaturated":
+        names = ("drive", "turn", "grip")[: low.shape[-1]]
+        low = torch.tensor([UNSATURATED_RANGE[n][0] for n in names])
+        high = torch.tensor([UNSATURATED_RANGE[n][1] for n in names])
+    elif kind != "full":
+        raise ValueError(f"env.action_range must be full or unsaturated, got {kind!r}")
+    return low, high
+
+
 def make_sac_agent(cfg: Config, train_env: EnvBase) -> tuple[nn.ModuleList, ProbabilisticActor]:
     """``TanhNormal`` actor and one critic template (``SACLoss`` makes the twin copies)."""
     net_cfg = cfg["network"]
@@ -227,16 +252,13 @@ def make_sac_agent(cfg: Config, train_env: EnvBase) -> tuple[nn.ModuleList, Prob
         MLP(in_features=obs_dim, out_features=2 * action_dim, num_cells=hidden, activation_class=act),
         TanhBoundedNormalParams(float(net_cfg["log_std_min"]), float(net_cfg["log_std_max"])),
     )
+    low, high = action_bounds(cfg, action_spec)
     actor = ProbabilisticActor(
         module=TensorDictModule(actor_net, in_keys=["observation"], out_keys=["loc", "scale"]),
         in_keys=["loc", "scale"],
         spec=action_spec,
         distribution_class=TanhNormal,
-        distribution_kwargs={
-            "low": action_spec.space.low,
-            "high": action_spec.space.high,
-            "tanh_loc": False,
-        },
+        distribution_kwargs={"low": low, "high": high, "tanh_loc": False},
         default_interaction_type=InteractionType.RANDOM,
         return_log_prob=False,
     )
@@ -260,9 +282,17 @@ def make_sac_agent(cfg: Config, train_env: EnvBase) -> tuple[nn.ModuleList, Prob
 # -----------------------
 
 
-def target_entropy(opt: Config) -> str | float:
-    value = opt.get("target_entropy", "auto")
-    return value if value == "auto" else float(value)
+def target_entropy(cfg: Config, model: nn.ModuleList) -> float:
+    """``optim.target_entropy``: a number, or ``auto``: ``-|A|`` on the env's box ``[-1, 1]^|A|``
+    (XIRL's), shifted by ``sum_i log(width_i / 2)`` when the actor's bounds are narrower
+    (``env.action_range: unsaturated``), so that the policy is as concentrated relative to its
+    box as XIRL's is in ``[-1, 1]^|A|``."""
+    value = cfg["optim"].get("target_entropy", "auto")
+    if value != "auto":
+        return float(value)
+    dist_kwargs = model[0].module[-1].distribution_kwargs  # ProbabilisticTensorDictModule
+    width = dist_kwargs["high"] - dist_kwargs["low"]
+    return float(-width.numel() + torch.log(width / 2).sum())
 
 
 def make_loss_module(cfg: Config, model: nn.ModuleList) -> tuple[LossModule, SoftUpdate | None]:
@@ -280,7 +310,7 @@ def make_loss_module(cfg: Config, model: nn.ModuleList) -> tuple[LossModule, Sof
             num_qvalue_nets=2,
             loss_function=str(opt["loss_function"]),
             alpha_init=float(opt["alpha_init"]),
-            target_entropy=target_entropy(opt),
+            target_entropy=target_entropy(cfg, model),
             delay_actor=False,
             delay_qvalue=True,
             deactivate_vmap=bool(opt.get("deactivate_vmap", False)),
@@ -292,7 +322,7 @@ def make_loss_module(cfg: Config, model: nn.ModuleList) -> tuple[LossModule, Sof
             num_qvalue_nets=2,
             loss_function=str(opt["loss_function"]),
             alpha_init=float(opt["alpha_init"]),
-            target_entropy=target_entropy(opt),
+            target_entropy=target_entropy(cfg, model),
             deactivate_vmap=bool(opt.get("deactivate_vmap", False)),
         )
     else:
