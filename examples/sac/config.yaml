@@ -9,7 +9,9 @@ base:
     reward: env              # env: the env's own (dense) reward; virl: the learned reward
     encoder: null            # with reward virl: builtin:<embodiment> or a checkpoint path
     frame_stack: 3           # XIRL stacks 3 state vectors
-    reward_scale: 1.0        # the training reward times this (eval returns stay unscaled)
+    reward_scale: 1.0        # the learner's reward: reward * reward_scale + reward_loc (training env
+    reward_loc: 0.0          # only; eval returns are the env's). The env never terminates, so a shift
+                             # leaves the optimal policy unchanged.
     action_range: full       # the actor's bounds: full ([-1, 1]) or unsaturated (utils.UNSATURATED_RANGE)
     kwargs: {}               # any other gym.make_vec keyword (layout, variant, ...)
   collector:

@@ -74,13 +74,15 @@ def env_maker(cfg: Config, num_envs: int, learned_reward: bool = True) -> GymWra
     return env
 
 
-def apply_env_transforms(env: EnvBase, frame_stack: int, reward_scale: float = 1.0) -> TransformedEnv:
-    """Step counter, float32, episode return (unscaled), the reward times ``reward_scale`` (what
-    the learner sees; training env only) and XIRL's 3-frame stack of the state vector (at a
-    reset the first state fills the stack)."""
+def apply_env_transforms(
+    env: EnvBase, frame_stack: int, reward_scale: float = 1.0, reward_loc: float = 0.0
+) -> TransformedEnv:
+    """Step counter, float32, episode return (of the env's reward), the reward the learner sees,
+    ``reward * reward_scale + reward_loc`` (training env only), and XIRL's 3-frame stack of the
+    state vector (at a reset the first state fills the stack)."""
     transforms: list[Any] = [StepCounter(), DoubleToFloat(), RewardSum()]
-    if reward_scale != 1.0:
-        transforms.append(RewardScaling(loc=0.0, scale=reward_scale))
+    if reward_scale != 1.0 or reward_loc != 0.0:
+        transforms.append(RewardScaling(loc=reward_loc, scale=reward_scale))
     if frame_stack > 1:
         transforms.append(CatFrames(N=frame_stack, dim=-1, in_keys=["observation"]))
     return TransformedEnv(env, Compose(*transforms))
@@ -92,7 +94,8 @@ def make_environment(cfg: Config) -> tuple[TransformedEnv, TransformedEnv]:
     uses the env's own reward for its returns, so it never pays for the learned reward."""
     stack = int(cfg["env"]["frame_stack"])
     scale = float(cfg["env"].get("reward_scale", 1.0))
-    train_env = apply_env_transforms(env_maker(cfg, int(cfg["collector"]["num_envs"])), stack, scale)
+    loc = float(cfg["env"].get("reward_loc", 0.0))
+    train_env = apply_env_transforms(env_maker(cfg, int(cfg["collector"]["num_envs"])), stack, scale, loc)
     eval_env = apply_env_transforms(env_maker(cfg, int(cfg["eval"]["episodes"]), learned_reward=False), stack)
     return train_env, eval_env
 
