@@ -64,9 +64,15 @@ presets:
   # XIRL's SAC for X-MAGICAL (google-research/xirl, configs/rl): gripper 500k steps.
   paper: {}
 
-  # Sized for 2 CPU cores: small MLPs, small batches, half an update per env step, a higher lr.
-  # Gripper, 1 debris, env reward: eval_score 0.88 at 20k steps, 1.0 at 25k (examples/sac/README.md).
+  # Sized for 2 CPU cores and 3 debris, env (dense) reward: small MLPs, small batches, half an
+  # update per env step, a higher lr, and the learner's reward shifted by +0.8 (the env never
+  # terminates, so the shift leaves the optimal policy unchanged; it starts the critics near
+  # their fixed point instead of 60-80 below it). Long stick, 3 debris: eval_score 0.84 at 10k
+  # steps; measured budgets and what does not work yet (gripper) in examples/sac/README.md.
   cpu:
+    env:
+      id: VIRL-SweepToGoal-3debris
+      reward_loc: 0.8
     collector:
       total_steps: 30000
       init_random_steps: 2000

@@ -83,7 +83,8 @@ def plot(
         n = min(len(r["curve"]) for r in runs)
         steps = np.array([s for s, _ in runs[0]["curve"][:n]])
         scores = np.array([[v for _, v in r["curve"][:n]] for r in runs])
-        line = axes[0].plot(steps, scores.mean(0), ls=ls, marker="o", ms=3, label=f"{label} ({len(runs)} seeds)")[0]
+        name = f"{label} ({len(runs)} seeds)"
+        line = axes[0].plot(steps, scores.mean(0), ls=ls, marker="o", ms=3, label=name)[0]
         color = line.get_color()
         if len(runs) > 1:
             axes[0].fill_between(steps, scores.min(0), scores.max(0), color=color, alpha=0.2)

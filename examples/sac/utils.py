@@ -275,7 +275,8 @@ def make_sac_agent(cfg: Config, train_env: EnvBase) -> tuple[nn.ModuleList, Prob
     )
     if net_cfg.get("critic_norm") == "batch_renorm":
         # CrossQ: also normalise the critic's input (observation and action).
-        qvalue_net = InputNorm(BatchRenorm1d(obs_dim + action_dim, **batch_renorm_kwargs(net_cfg)), qvalue_net)
+        in_norm = BatchRenorm1d(obs_dim + action_dim, **batch_renorm_kwargs(net_cfg))
+        qvalue_net = InputNorm(in_norm, qvalue_net)
     qvalue = ValueOperator(module=qvalue_net, in_keys=["observation", "action"])
     return nn.ModuleList([actor, qvalue]), actor
 
