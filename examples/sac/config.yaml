@@ -9,6 +9,10 @@ base:
     reward: env              # env: the env's own (dense) reward; virl: the learned reward
     encoder: null            # with reward virl: builtin:<embodiment> or a checkpoint path
     frame_stack: 3           # XIRL stacks 3 state vectors
+    reward_scale: 1.0        # the learner's reward: reward * reward_scale + reward_loc (training env
+    reward_loc: 0.0          # only; eval returns are the env's). The env never terminates, so a shift
+                             # leaves the optimal policy unchanged.
+    action_range: full       # the actor's bounds: full ([-1, 1]) or unsaturated (utils.UNSATURATED_RANGE)
     kwargs: {}               # any other gym.make_vec keyword (layout, variant, ...)
   collector:
     total_steps: 500000
@@ -22,7 +26,13 @@ base:
     activation: relu
     log_std_min: -5.0
     log_std_max: 2.0
+    critic_hidden_sizes: null  # null: hidden_sizes
+    critic_norm: null        # null, layer_norm (DroQ-style) or batch_renorm (CrossQ)
+    critic_dropout: null     # dropout in the critics' hidden layers (DroQ: 0.01)
+    batch_renorm_warmup: 10000  # updates before BatchRenorm uses its running statistics
   optim:
+    loss: sac                # sac (SACLoss + target critics) or crossq (CrossQLoss, no targets)
+    n_steps: 1               # n-step returns (TorchRL's MultiStepTransform)
     batch_size: 1024
     utd_ratio: 1.0           # gradient updates per env step
     lr_actor: 1.0e-4
@@ -32,7 +42,10 @@ base:
     gamma: 0.99
     tau: 0.005
     target_update_period: 2  # soft target update every this many updates
-    alpha_init: 0.1          # learned; target entropy -|A|
+    alpha_init: 0.1          # learned
+    target_entropy: auto     # auto: -|A| (shifted for narrower actor bounds, see utils.target_entropy)
+    policy_delay: 1          # actor and temperature step every this many critic updates
+    adam_beta1: 0.9
     loss_function: l2
     deactivate_vmap: false   # SACLoss: loop over the twin critics instead of torch.vmap
   eval:
@@ -51,9 +64,15 @@ presets:
   # XIRL's SAC for X-MAGICAL (google-research/xirl, configs/rl): gripper 500k steps.
   paper: {}
 
-  # Sized for 2 CPU cores: small MLPs, small batches, half an update per env step, a higher lr.
-  # Gripper, 1 debris, env reward: eval_score 0.88 at 20k steps, 1.0 at 25k (examples/sac/README.md).
+  # Sized for 2 CPU cores and 3 debris, env (dense) reward: small MLPs, small batches, half an
+  # update per env step, a higher lr, and the learner's reward shifted by +0.8 (the env never
+  # terminates, so the shift leaves the optimal policy unchanged; it starts the critics near
+  # their fixed point instead of 60-80 below it). Long stick, 3 debris: eval_score 0.84 at 10k
+  # steps; measured budgets and what does not work yet (gripper) in examples/sac/README.md.
   cpu:
+    env:
+      id: VIRL-SweepToGoal-3debris
+      reward_loc: 0.8
     collector:
       total_steps: 30000
       init_random_steps: 2000

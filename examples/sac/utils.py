@@ -29,13 +29,15 @@ from torchrl.envs import (
     DoubleToFloat,
     EnvBase,
     GymWrapper,
+    MultiStepTransform,
+    RewardScaling,
     RewardSum,
     StepCounter,
     TransformedEnv,
 )
 from torchrl.envs.libs.gym import default_info_dict_reader
-from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
-from torchrl.objectives import SACLoss, SoftUpdate
+from torchrl.modules import MLP, BatchRenorm1d, ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.objectives import CrossQLoss, LossModule, SACLoss, SoftUpdate
 
 import virl  # noqa: F401  (registers the VIRL-SweepToGoal-* ids)
 
@@ -72,10 +74,15 @@ def env_maker(cfg: Config, num_envs: int, learned_reward: bool = True) -> GymWra
     return env
 
 
-def apply_env_transforms(env: EnvBase, frame_stack: int) -> TransformedEnv:
-    """Step counter, float32, episode return and XIRL's 3-frame stack of the state vector
-    (at a reset the first state fills the stack)."""
+def apply_env_transforms(
+    env: EnvBase, frame_stack: int, reward_scale: float = 1.0, reward_loc: float = 0.0
+) -> TransformedEnv:
+    """Step counter, float32, episode return (of the env's reward), the reward the learner sees,
+    ``reward * reward_scale + reward_loc`` (training env only), and XIRL's 3-frame stack of the
+    state vector (at a reset the first state fills the stack)."""
     transforms: list[Any] = [StepCounter(), DoubleToFloat(), RewardSum()]
+    if reward_scale != 1.0 or reward_loc != 0.0:
+        transforms.append(RewardScaling(loc=reward_loc, scale=reward_scale))
     if frame_stack > 1:
         transforms.append(CatFrames(N=frame_stack, dim=-1, in_keys=["observation"]))
     return TransformedEnv(env, Compose(*transforms))
@@ -86,7 +93,9 @@ def make_environment(cfg: Config) -> tuple[TransformedEnv, TransformedEnv]:
     episode, so an evaluation is a single batched rollout). Evaluation reports ``eval_score`` and
     uses the env's own reward for its returns, so it never pays for the learned reward."""
     stack = int(cfg["env"]["frame_stack"])
-    train_env = apply_env_transforms(env_maker(cfg, int(cfg["collector"]["num_envs"])), stack)
+    scale = float(cfg["env"].get("reward_scale", 1.0))
+    loc = float(cfg["env"].get("reward_loc", 0.0))
+    train_env = apply_env_transforms(env_maker(cfg, int(cfg["collector"]["num_envs"])), stack, scale, loc)
     eval_env = apply_env_transforms(env_maker(cfg, int(cfg["eval"]["episodes"]), learned_reward=False), stack)
     return train_env, eval_env
 
@@ -121,6 +130,18 @@ def make_collector(
         device="cpu",
         auto_register_policy_transforms=False,  # the actor is a plain MLP: no InitTracker needed
     )
+
+
+def make_multi_step(cfg: Config) -> MultiStepTransform | None:
+    """``optim.n_steps``-step returns (``None`` for 1): TorchRL's replay-buffer transform, applied
+    to each collected batch (``[num_envs, time]``) before it is stored; it sums the discounted
+    rewards up to an episode's end and writes ``steps_to_next_obs``, which the TD(0) estimator
+    uses to discount the bootstrap by ``gamma ** steps``. It keeps the last ``n`` steps of each
+    env between batches, so a stored transition lags ``n`` steps behind the env."""
+    n = int(cfg["optim"].get("n_steps", 1))
+    if n <= 1:
+        return None
+    return MultiStepTransform(n_steps=n, gamma=float(cfg["optim"]["gamma"]))
 
 
 def make_replay_buffer(cfg: Config) -> TensorDictReplayBuffer:
@@ -159,6 +180,68 @@ def activation_class(name: str) -> type[nn.Module]:
     return classes[name]
 
 
+class InputNorm(nn.Module):
+    """``net(norm(cat(inputs)))``: the critic's inputs concatenated, then normalised."""
+
+    def __init__(self, norm: nn.Module, net: nn.Module) -> None:
+        super().__init__()
+        self.norm = norm
+        self.net = net
+
+    def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
+        return self.net(self.norm(torch.cat(inputs, dim=-1)))
+
+
+def batch_renorm_kwargs(net_cfg: Config) -> dict[str, Any]:
+    return {"momentum": 0.01, "warmup_steps": int(net_cfg.get("batch_renorm_warmup", 10000))}
+
+
+def critic_norm_kwargs(net_cfg: Config) -> dict[str, Any]:
+    """``MLP`` keywords for the critics' hidden layers (``Linear -> Dropout -> norm -> act``):
+    ``network.critic_norm`` null, ``layer_norm`` (DroQ with ``critic_dropout``) or
+    ``batch_renorm`` (CrossQ)."""
+    norm = net_cfg.get("critic_norm")
+    hidden = [int(h) for h in net_cfg.get("critic_hidden_sizes") or net_cfg["hidden_sizes"]]
+    kwargs: dict[str, Any] = {}
+    if norm == "layer_norm":
+        kwargs["norm_class"] = nn.LayerNorm
+        kwargs["norm_kwargs"] = [{"normalized_shape": h} for h in hidden]
+    elif norm == "batch_renorm":
+        kwargs["norm_class"] = BatchRenorm1d
+        kwargs["norm_kwargs"] = [{"num_features": h, **batch_renorm_kwargs(net_cfg)} for h in hidden]
+    elif norm is not None:
+        raise ValueError(f"network.critic_norm must be null, layer_norm or batch_renorm, got {norm!r}")
+    dropout = net_cfg.get("critic_dropout")
+    if dropout:
+        kwargs["dropout"] = float(dropout)
+    return kwargs
+
+
+#: The unsaturated part of each action component (envs/src/embodiment.rs): the drive target speed
+#: is ``clip(a0, -0.8, 0.8)``, the yaw rate ``clamp(40 * a1, -2.5, 2.5)`` (so ``|a1| > 0.0625`` is
+#: all the same full turn), the finger target ``clip(pi/8 - a2, 0, pi/8)`` (``a2`` outside
+#: ``[0, pi/8]`` is fully open or closed).
+UNSATURATED_RANGE = {"drive": (-0.8, 0.8), "turn": (-2.5 / 40.0, 2.5 / 40.0), "grip": (0.0, math.pi / 8)}
+
+
+def action_bounds(cfg: Config, action_spec: Any) -> tuple[torch.Tensor, torch.Tensor]:
+    """The actor's ``TanhNormal`` bounds. ``env.action_range: full`` is the env's box
+    ``[-1, 1]^|A|``; ``unsaturated`` bounds each component to the range where the env's command
+    still changes (``UNSATURATED_RANGE``): every command the env can tell apart stays reachable,
+    but the policy's noise and its tanh are spent where they make a difference (a full-range
+    policy's turn is bang-bang for all but 6% of its range)."""
+    low = action_spec.space.low.clone().float()
+    high = action_spec.space.high.clone().float()
+    kind = cfg["env"].get("action_range", "full")
+    if kind == "unsaturated":
+        names = ("drive", "turn", "grip")[: low.shape[-1]]
+        low = torch.tensor([UNSATURATED_RANGE[n][0] for n in names])
+        high = torch.tensor([UNSATURATED_RANGE[n][1] for n in names])
+    elif kind != "full":
+        raise ValueError(f"env.action_range must be full or unsaturated, got {kind!r}")
+    return low, high
+
+
 def make_sac_agent(cfg: Config, train_env: EnvBase) -> tuple[nn.ModuleList, ProbabilisticActor]:
     """``TanhNormal`` actor and one critic template (``SACLoss`` makes the twin copies)."""
     net_cfg = cfg["network"]
@@ -172,20 +255,28 @@ def make_sac_agent(cfg: Config, train_env: EnvBase) -> tuple[nn.ModuleList, Prob
         MLP(in_features=obs_dim, out_features=2 * action_dim, num_cells=hidden, activation_class=act),
         TanhBoundedNormalParams(float(net_cfg["log_std_min"]), float(net_cfg["log_std_max"])),
     )
+    low, high = action_bounds(cfg, action_spec)
     actor = ProbabilisticActor(
         module=TensorDictModule(actor_net, in_keys=["observation"], out_keys=["loc", "scale"]),
         in_keys=["loc", "scale"],
         spec=action_spec,
         distribution_class=TanhNormal,
-        distribution_kwargs={
-            "low": action_spec.space.low,
-            "high": action_spec.space.high,
-            "tanh_loc": False,
-        },
+        distribution_kwargs={"low": low, "high": high, "tanh_loc": False},
         default_interaction_type=InteractionType.RANDOM,
         return_log_prob=False,
     )
-    qvalue_net = MLP(in_features=obs_dim + action_dim, out_features=1, num_cells=hidden, activation_class=act)
+    critic_hidden = [int(h) for h in net_cfg.get("critic_hidden_sizes") or hidden]
+    qvalue_net = MLP(
+        in_features=obs_dim + action_dim,
+        out_features=1,
+        num_cells=critic_hidden,
+        activation_class=act,
+        **critic_norm_kwargs(net_cfg),
+    )
+    if net_cfg.get("critic_norm") == "batch_renorm":
+        # CrossQ: also normalise the critic's input (observation and action).
+        in_norm = BatchRenorm1d(obs_dim + action_dim, **batch_renorm_kwargs(net_cfg))
+        qvalue_net = InputNorm(in_norm, qvalue_net)
     qvalue = ValueOperator(module=qvalue_net, in_keys=["observation", "action"])
     return nn.ModuleList([actor, qvalue]), actor
 
@@ -195,35 +286,66 @@ def make_sac_agent(cfg: Config, train_env: EnvBase) -> tuple[nn.ModuleList, Prob
 # -----------------------
 
 
-def make_loss_module(cfg: Config, model: nn.ModuleList) -> tuple[SACLoss, SoftUpdate]:
-    """SAC (no state-value net), twin critics with target copies, learned temperature with
-    target entropy ``-|A|``; bootstraps through truncation (the env never terminates)."""
+def target_entropy(cfg: Config, model: nn.ModuleList) -> float:
+    """``optim.target_entropy``: a number, or ``auto``: ``-|A|`` on the env's box ``[-1, 1]^|A|``
+    (XIRL's), shifted by ``sum_i log(width_i / 2)`` when the actor's bounds are narrower
+    (``env.action_range: unsaturated``), so that the policy is as concentrated relative to its
+    box as XIRL's is in ``[-1, 1]^|A|``."""
+    value = cfg["optim"].get("target_entropy", "auto")
+    if value != "auto":
+        return float(value)
+    dist_kwargs = model[0].module[-1].distribution_kwargs  # ProbabilisticTensorDictModule
+    width = dist_kwargs["high"] - dist_kwargs["low"]
+    return float(-width.numel() + torch.log(width / 2).sum())
+
+
+def make_loss_module(cfg: Config, model: nn.ModuleList) -> tuple[LossModule, SoftUpdate | None]:
+    """``optim.loss``: ``sac`` (TorchRL's ``SACLoss``: no state-value net, twin critics with
+    target copies updated by ``SoftUpdate``) or ``crossq`` (TorchRL's ``CrossQLoss``: no target
+    critics, the batch-renormed critics see the current and next batch in one forward pass; no
+    target updater). Both learn the temperature towards ``optim.target_entropy`` (``auto``:
+    ``-|A|``) and bootstrap through truncation (the env never terminates)."""
     opt = cfg["optim"]
-    loss_module = SACLoss(
-        actor_network=model[0],
-        qvalue_network=model[1],
-        num_qvalue_nets=2,
-        loss_function=str(opt["loss_function"]),
-        alpha_init=float(opt["alpha_init"]),
-        target_entropy="auto",
-        delay_actor=False,
-        delay_qvalue=True,
-        deactivate_vmap=bool(opt.get("deactivate_vmap", False)),
-    )
+    kind = str(opt.get("loss", "sac"))
+    if kind == "sac":
+        loss_module: LossModule = SACLoss(
+            actor_network=model[0],
+            qvalue_network=model[1],
+            num_qvalue_nets=2,
+            loss_function=str(opt["loss_function"]),
+            alpha_init=float(opt["alpha_init"]),
+            target_entropy=target_entropy(cfg, model),
+            delay_actor=False,
+            delay_qvalue=True,
+            deactivate_vmap=bool(opt.get("deactivate_vmap", False)),
+        )
+    elif kind == "crossq":
+        loss_module = CrossQLoss(
+            actor_network=model[0],
+            qvalue_network=model[1],
+            num_qvalue_nets=2,
+            loss_function=str(opt["loss_function"]),
+            alpha_init=float(opt["alpha_init"]),
+            target_entropy=target_entropy(cfg, model),
+            deactivate_vmap=bool(opt.get("deactivate_vmap", False)),
+        )
+    else:
+        raise ValueError(f"optim.loss must be sac or crossq, got {kind!r}")
     loss_module.make_value_estimator(gamma=float(opt["gamma"]))
-    return loss_module, SoftUpdate(loss_module, tau=float(opt["tau"]))
+    updater = SoftUpdate(loss_module, tau=float(opt["tau"])) if kind == "sac" else None
+    return loss_module, updater
 
 
-def make_optimizer(cfg: Config, loss_module: SACLoss) -> dict[str, optim.Adam]:
+def make_optimizer(cfg: Config, loss_module: LossModule) -> dict[str, optim.Adam]:
     """One Adam each for the actor, the critics and the temperature."""
     opt = cfg["optim"]
     actor_params = list(loss_module.actor_network_params.flatten_keys().values())
     critic_params = list(loss_module.qvalue_network_params.flatten_keys().values())
-    eps = float(opt["adam_eps"])
+    kw = {"eps": float(opt["adam_eps"]), "betas": (float(opt.get("adam_beta1", 0.9)), 0.999)}
     return {
-        "actor": optim.Adam(actor_params, lr=float(opt["lr_actor"]), eps=eps),
-        "critic": optim.Adam(critic_params, lr=float(opt["lr_critic"]), eps=eps),
-        "alpha": optim.Adam([loss_module.log_alpha], lr=float(opt["lr_alpha"]), eps=eps),
+        "actor": optim.Adam(actor_params, lr=float(opt["lr_actor"]), **kw),
+        "critic": optim.Adam(critic_params, lr=float(opt["lr_critic"]), **kw),
+        "alpha": optim.Adam([loss_module.log_alpha], lr=float(opt["lr_alpha"]), **kw),
     }
 
 
@@ -366,6 +488,7 @@ __all__ = [
     "make_collector",
     "make_environment",
     "make_loss_module",
+    "make_multi_step",
     "make_optimizer",
     "make_replay_buffer",
     "make_sac_agent",
