@@ -50,7 +50,7 @@ def test_every_method_trains_from_python_and_gives_the_env_its_reward(
     twin.reset(seed=5)
     got, frames, boxes = [], [], []
     for _ in range(3):
-        a = np.array([1.0, 0.2, 0.0], dtype=np.float32)
+        a = np.full(env.action_space.shape, 0.6, dtype=np.float32)
         _, r, _, _, _ = env.step(a)
         _, _, _, _, info = twin.step(a)
         got.append(r)
