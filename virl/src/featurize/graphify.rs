@@ -46,13 +46,6 @@ pub struct FrameGraph {
     pub detected: Vec<bool>,
 }
 
-impl FrameGraph {
-    /// Number of nodes (objects).
-    pub fn num_nodes(&self) -> usize {
-        self.classes.len()
-    }
-}
-
 /// Pixel span `[lo, hi)` of a box side, clamped to `[0, size]`.
 fn span(lo: f32, hi: f32, size: usize) -> (usize, usize) {
     let clamp = |v: f32| (v.max(0.0) as usize).min(size);
@@ -80,6 +73,11 @@ impl Graphify {
 }
 
 impl FrameGraph {
+    /// Number of nodes (objects).
+    pub fn num_nodes(&self) -> usize {
+        self.classes.len()
+    }
+
     /// The graph of one `u8 (h, w, 3)` frame with the given boxes (at least one); objects whose
     /// `detected` flag is false get a zero image and zero edges.
     pub fn new(frame_hw3: &[u8], height: usize, width: usize, boxes: &[ObjectBox], detected: &[bool]) -> Result<Self> {

@@ -199,7 +199,7 @@ impl Checkpoint {
 
 /// Sets every variable of `varmap` under `prefix` from `st` (names without the prefix).
 /// `strict`: also reject tensors of `st` that match no variable.
-fn copy_checked(st: &SafeTensors, varmap: &VarMap, prefix: &str, path: &Path, strict: bool) -> Result<()> {
+pub(crate) fn copy_checked(st: &SafeTensors, varmap: &VarMap, prefix: &str, path: &Path, strict: bool) -> Result<()> {
     let data = varmap.data().lock().map_err(|_| VirlError::input("poisoned varmap"))?;
     let mut names: Vec<&String> = data.keys().filter(|k| k.starts_with(prefix)).collect();
     names.sort();

@@ -35,6 +35,7 @@ use crate::featurize::MissedDetections;
 use crate::methods::{FrameRef, MethodConfig, Model};
 use crate::objectives::{Objective, SampledClips};
 use crate::reward::{GoalReward, RewardForm, RewardModel, TrainedOn};
+use crate::training::checkpoint::copy_checked;
 use crate::training::{Adam, AdamParams, Checkpoint, TrainSchedule};
 
 /// One step's numbers.
@@ -198,35 +199,12 @@ impl Pretrainer {
             )));
         }
         let st = SafeTensors::deserialize(&bytes).map_err(|e| corrupt(e.to_string()))?;
-        let mut params = HashMap::new();
+        // the parameters, checked by name, dtype and shape as a checkpoint's; then Adam's moments
+        copy_checked(&st, &self.checkpoint.varmap, "", path, false)?;
         let mut moments = BTreeMap::new();
         for (name, view) in st.tensors() {
-            let t = candle_core::safetensors::Load::load(&view, &self.device)?;
-            match name.strip_prefix("adam.") {
-                Some(rest) => {
-                    moments.insert(rest.to_string(), t);
-                }
-                None => {
-                    params.insert(name, t);
-                }
-            }
-        }
-        {
-            let data = self.checkpoint.varmap.data().lock().map_err(|_| VirlError::input("poisoned varmap"))?;
-            for (name, var) in data.iter() {
-                let t = params.get(name).ok_or_else(|| VirlError::CheckpointMissingTensor {
-                    path: path.to_path_buf(),
-                    name: name.clone(),
-                })?;
-                if t.dims() != var.as_tensor().dims() {
-                    return Err(VirlError::CheckpointShapeMismatch {
-                        path: path.to_path_buf(),
-                        name: name.clone(),
-                        expected: var.as_tensor().dims().to_vec(),
-                        found: t.dims().to_vec(),
-                    });
-                }
-                var.set(t)?;
+            if let Some(rest) = name.strip_prefix("adam.") {
+                moments.insert(rest.to_string(), candle_core::safetensors::Load::load(&view, &self.device)?);
             }
         }
         self.opt.load_state(&moments, step as u64)?;
