@@ -72,7 +72,7 @@ impl BoxGraph {
             }
         }
         let n_max = graphs.iter().map(Vec::len).max().unwrap_or(0);
-        let scale = 1.0 / size_px as f32;
+        let side = size_px as f32;
         let mut nodes = vec![0f32; frames.len() * n_max * 4];
         let mut mask = vec![0f32; frames.len() * n_max];
         for (gi, g) in graphs.iter().enumerate() {
@@ -81,7 +81,7 @@ impl BoxGraph {
                 mask[gi * n_max + i] = 1.0;
                 if detected[i] {
                     for (c, v) in b.bbox_xyxy_px.iter().enumerate() {
-                        nodes[(gi * n_max + i) * 4 + c] = v * scale;
+                        nodes[(gi * n_max + i) * 4 + c] = v / side;
                     }
                 }
             }
