@@ -11,7 +11,13 @@ use crate::error::Result;
 ///
 /// The running statistics are loaded (keys `running_mean`, `running_var`, as in torch's
 /// `state_dict()`) and detached: they never receive gradients and never change, so every frame
-/// is normalised the same way whatever else is in the batch. `weight` and `bias` stay trainable.
+/// is normalised the same way whatever else is in the batch. `weight` and `bias` stay trainable,
+/// as in torch's `BatchNorm2d` under `eval()` (torchvision's `FrozenBatchNorm2d` freezes them too).
+///
+/// Why not candle-nn's `BatchNorm` in evaluation mode: its formula is the same, but it reads the
+/// running statistics as variables of the `VarMap`, so they would take part in the graph and an
+/// optimiser over the VarMap could move them; here they are detached constants. (LIFS's decoder,
+/// whose reference trains its BatchNorms on batch statistics, does use candle-nn's.)
 #[derive(Debug, Clone)]
 pub struct FrozenBatchNorm2d {
     weight: Tensor,
