@@ -307,28 +307,19 @@ def make_loss_module(cfg: Config, model: nn.ModuleList) -> tuple[LossModule, Sof
     ``-|A|``) and bootstrap through truncation (the env never terminates)."""
     opt = cfg["optim"]
     kind = str(opt.get("loss", "sac"))
+    shared: dict[str, Any] = dict(
+        actor_network=model[0],
+        qvalue_network=model[1],
+        num_qvalue_nets=2,
+        loss_function=str(opt["loss_function"]),
+        alpha_init=float(opt["alpha_init"]),
+        target_entropy=target_entropy(cfg, model),
+        deactivate_vmap=bool(opt.get("deactivate_vmap", False)),
+    )
     if kind == "sac":
-        loss_module: LossModule = SACLoss(
-            actor_network=model[0],
-            qvalue_network=model[1],
-            num_qvalue_nets=2,
-            loss_function=str(opt["loss_function"]),
-            alpha_init=float(opt["alpha_init"]),
-            target_entropy=target_entropy(cfg, model),
-            delay_actor=False,
-            delay_qvalue=True,
-            deactivate_vmap=bool(opt.get("deactivate_vmap", False)),
-        )
+        loss_module: LossModule = SACLoss(**shared, delay_actor=False, delay_qvalue=True)
     elif kind == "crossq":
-        loss_module = CrossQLoss(
-            actor_network=model[0],
-            qvalue_network=model[1],
-            num_qvalue_nets=2,
-            loss_function=str(opt["loss_function"]),
-            alpha_init=float(opt["alpha_init"]),
-            target_entropy=target_entropy(cfg, model),
-            deactivate_vmap=bool(opt.get("deactivate_vmap", False)),
-        )
+        loss_module = CrossQLoss(**shared)
     else:
         raise ValueError(f"optim.loss must be sac or crossq, got {kind!r}")
     loss_module.make_value_estimator(gamma=float(opt["gamma"]))
