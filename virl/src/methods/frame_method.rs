@@ -53,11 +53,7 @@ impl FrameMethodConfig {
         if self.resnet.num_classes.is_none() {
             return Err(VirlError::config("a frame method's resnet needs num_classes (the embedding head)"));
         }
-        self.objective.validate()?;
-        if self.objective.reconstruction_weight > 0.0 {
-            return Err(VirlError::config("XIRL and TCN have no decoder: reconstruction_weight must be 0"));
-        }
-        Ok(())
+        self.objective.validate_for("XIRL and TCN", false)
     }
 }
 

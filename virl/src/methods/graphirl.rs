@@ -54,11 +54,7 @@ impl GraphIrlConfig {
         if self.node_count == Some(0) {
             return Err(VirlError::config("node_count must be positive (or null: any count)"));
         }
-        self.objective.validate()?;
-        if self.objective.reconstruction_weight > 0.0 {
-            return Err(VirlError::config("GraphIRL has no decoder: reconstruction_weight must be 0"));
-        }
-        Ok(())
+        self.objective.validate_for("GraphIRL", false)
     }
 }
 

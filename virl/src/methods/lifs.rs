@@ -54,7 +54,7 @@ impl LifsMethodConfig {
                 "LIFS's decoder must be sized for its resnet (UNetDecoderConfig::for_resnet)",
             ));
         }
-        self.objective.validate()
+        self.objective.validate_for("LIFS", true)
     }
 }
 
@@ -88,9 +88,9 @@ impl Model for LifsModel {
     }
 
     fn embed(&self, frames: &[FrameRef<'_>], _missed: &mut MissedDetections) -> Result<Tensor> {
+        // no decoder here: the plain forward pass keeps no stage outputs alive
         let x = frame_tensor(frames, self.image_size_px, &self.device)?; // (n, 3, s, s)
-        let stages = self.resnet.forward_stages(&x)?;
-        self.resnet.head(stages.last().expect("a ResNet has stages"))
+        Ok(candle_core::Module::forward(&self.resnet, &x)?)
     }
 
     fn encode(&self, frames: &[FrameRef<'_>], _missed: &mut MissedDetections) -> Result<Encoded> {

@@ -113,7 +113,7 @@ impl VirlConfig {
         self.resnet.validate()?;
         self.graph.validate()?;
         self.decoder.validate(self.image_size_px)?;
-        self.objective.validate()
+        self.objective.validate_for("VIRL", true)
     }
 }
 

@@ -56,6 +56,16 @@ pub struct ObjectiveConfig {
 }
 
 impl ObjectiveConfig {
+    /// Checks every part for a model with or without a decoder (`method` names it in errors):
+    /// a reconstruction term needs one.
+    pub fn validate_for(&self, method: &str, has_decoder: bool) -> Result<()> {
+        self.validate()?;
+        if self.reconstruction_weight > 0.0 && !has_decoder {
+            return Err(VirlError::config(format!("{method} has no decoder: reconstruction_weight must be 0")));
+        }
+        Ok(())
+    }
+
     /// Checks every part.
     pub fn validate(&self) -> Result<()> {
         self.sampler.validate()?;
