@@ -16,6 +16,7 @@ const INPUT: &str = "InputError";
 const EPISODE_OVER: &str = "EpisodeOverError";
 const ENCODER: &str = "EncoderError";
 const BASE: &str = "VirlError";
+const BUSY: &str = "BusyError";
 
 /// A Rust-side error on its way to Python.
 #[derive(Debug)]
@@ -73,6 +74,7 @@ fn virl_class_of(e: &virl::VirlError) -> &'static str {
     use virl::VirlError as V;
     match e {
         V::Candle(_) => BASE,
+        V::Busy(_) => BUSY,
         V::Dataset(_) => INPUT,
         V::InvalidInput(_) => INPUT,
         V::InvalidConfig(_) | V::UnknownPreset { .. } => CONFIG,

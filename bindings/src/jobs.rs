@@ -1,7 +1,10 @@
 //! `virl._native.pretrain`, `eval_reward`, `rollout`: the jobs of the `virl` command-line tool,
 //! the same Rust functions, from Python. Each takes its spec as JSON text (the serde form of
 //! `virl::PretrainSpec`, `virl::evaluation::EvalRewardSpec`, `RolloutSpec`), runs with the GIL
-//! released and returns the JSON report as text.
+//! released and returns the JSON report as text. `pretrain` reports its progress to an optional
+//! Python callable.
+
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 use pyo3::prelude::*;
 use virl::evaluation::{EvalRewardSpec, RolloutSpec};
@@ -13,11 +16,39 @@ fn spec<T: serde::de::DeserializeOwned>(what: &str, json: &str) -> VirlResult<T>
     serde_json::from_str(json).map_err(|e| VirlErr::input(format!("{what} spec: {e}")))
 }
 
-/// Runs (or resumes) a pretraining; returns its summary.
+/// Runs (or resumes) a pretraining; returns its summary. `progress(step, total, loss, line)` is
+/// called with the GIL held after every step (`line` None) and with each status line the run
+/// prints (`step` the last step done, `loss` NaN). A failing callback's error is printed, not
+/// raised: the run goes on.
 #[pyfunction]
-pub(crate) fn pretrain(py: Python<'_>, spec_json: &str) -> VirlResult<String> {
+#[pyo3(signature = (spec_json, progress=None))]
+pub(crate) fn pretrain(py: Python<'_>, spec_json: &str, progress: Option<Py<PyAny>>) -> VirlResult<String> {
     let s: PretrainSpec = spec("pretrain", spec_json)?;
-    Ok(py.detach(|| virl::pretrain(&s, &mut |_, _| {}, &mut |_| {}))?.to_string())
+    let call = |args: (usize, usize, f64, Option<&str>)| {
+        let Some(cb) = &progress else { return };
+        Python::attach(|py| {
+            if let Err(e) = cb.call1(py, args) {
+                e.print(py);
+            }
+        });
+    };
+    // The last step done and the total, for the status lines.
+    let (step_at, total_at) = (AtomicUsize::new(0), AtomicUsize::new(0));
+    let summary = py.detach(|| {
+        virl::pretrain(
+            &s,
+            &mut |log, total| {
+                step_at.store(log.step, Ordering::Relaxed);
+                total_at.store(total, Ordering::Relaxed);
+                call((log.step, total, log.loss, None));
+            },
+            &mut |line| {
+                let (step, total) = (step_at.load(Ordering::Relaxed), total_at.load(Ordering::Relaxed));
+                call((step, total, f64::NAN, Some(line)))
+            },
+        )
+    })?;
+    Ok(summary.to_string())
 }
 
 /// Evaluates a learned reward; returns the report.

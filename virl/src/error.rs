@@ -52,6 +52,11 @@ pub enum VirlError {
     #[error("invalid input: {0}")]
     InvalidInput(String),
 
+    /// Another process is writing the folder (it holds the folder's lock, see
+    /// [`FolderLock`](crate::FolderLock)).
+    #[error("busy: {0}")]
+    Busy(String),
+
     /// A checkpoint or weights file is not valid safetensors (truncated, corrupt header...).
     #[error("corrupt checkpoint {path}: {reason}")]
     CheckpointCorrupt {

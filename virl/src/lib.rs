@@ -56,6 +56,7 @@ pub mod detection;
 mod error;
 pub mod evaluation;
 pub mod featurize;
+mod folder_lock;
 pub mod methods;
 pub mod nn;
 pub mod objectives;
@@ -72,6 +73,7 @@ pub use detection::{
 pub use error::{Result, VirlError};
 pub use evaluation::stats;
 pub use featurize::{frame_tensor, BoxGraph, FrameGraph, GraphBatch, Graphify, MissedDetections};
+pub use folder_lock::{FolderLock, LOCK_FILE};
 pub use methods::{
     Encoded, FrameMethodConfig, FrameModel, FrameRef, GraphIrlConfig, GraphIrlModel, LifsMethodConfig, LifsModel,
     MethodConfig, MethodName, Model, Preset, VirlConfig, VirlEncoder, VirlModel,

@@ -162,7 +162,7 @@ fn episode(s: &mut Survey, det: &PixelDetector, cfg: EnvConfig, seed: u64, size:
     let mut frame = vec![0u8; (size * size * 3) as usize];
     let mut tracker = TrackingDetector::new(det.clone()).with_expected_debris(env.spec().num_debris);
     loop {
-        if env.steps() % every == 0 {
+        if env.steps().is_multiple_of(every) {
             env.render_into(size, &mut frame).expect("render");
             let boxes = det.detect(&frame, size as usize, size as usize).expect("detect");
             tracker.detect(&frame, size as usize, size as usize).expect("track");

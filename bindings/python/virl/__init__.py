@@ -13,7 +13,15 @@ from __future__ import annotations
 
 from virl import _native
 from virl._native import BUILTIN_ENCODERS, EnvConfig, EnvSpec, RewardModel
-from virl.errors import ActionError, ConfigError, EncoderError, EpisodeOverError, InputError, VirlError
+from virl.errors import (
+    ActionError,
+    BusyError,
+    ConfigError,
+    EncoderError,
+    EpisodeOverError,
+    InputError,
+    VirlError,
+)
 from virl.registration import ENV_IDS, register_envs
 from virl.sweep_to_goal_env import SweepToGoalEnv
 from virl.sweep_to_goal_vec_env import SweepToGoalVecEnv
@@ -24,6 +32,7 @@ __all__ = [
     "BUILTIN_ENCODERS",
     "ENV_IDS",
     "ActionError",
+    "BusyError",
     "ConfigError",
     "EncoderError",
     "EnvConfig",

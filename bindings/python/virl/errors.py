@@ -12,6 +12,7 @@ from __future__ import annotations
 
 __all__ = [
     "ActionError",
+    "BusyError",
     "ConfigError",
     "EncoderError",
     "EpisodeOverError",
@@ -44,3 +45,8 @@ class EncoderError(InputError):
 
 class EpisodeOverError(VirlError, RuntimeError):
     """``step`` was called on an episode that already ended; call ``reset`` first."""
+
+
+class BusyError(VirlError, RuntimeError):
+    """Another process is writing the folder (a dataset, a pretraining run, a benchmark stage):
+    it holds the folder's lock. The message names the folder and the process."""

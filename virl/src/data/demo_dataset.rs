@@ -265,7 +265,7 @@ fn existing(root: &Path, job: &Job) -> Option<VideoEntry> {
 pub fn generate(root: &Path, spec: &DemoSpec, progress: &(dyn Fn(usize, usize) + Sync)) -> Result<Manifest> {
     use rayon::prelude::*;
     spec.validate()?;
-    std::fs::create_dir_all(root).map_err(|e| io(root, e))?;
+    let _lock = crate::FolderLock::acquire(root, "dataset")?;
     let manifest_path = root.join("manifest.json");
     if let Ok(text) = std::fs::read(&manifest_path) {
         let old: Manifest = serde_json::from_slice(&text)
@@ -277,7 +277,10 @@ pub fn generate(root: &Path, spec: &DemoSpec, progress: &(dyn Fn(usize, usize) +
                 old.spec
             )));
         }
-    } else if std::fs::read_dir(root).map_err(|e| io(root, e))?.any(|e| e.is_ok_and(|e| e.file_name() != ".partial")) {
+    } else if std::fs::read_dir(root)
+        .map_err(|e| io(root, e))?
+        .any(|e| e.is_ok_and(|e| e.file_name() != ".partial" && e.file_name() != crate::LOCK_FILE))
+    {
         return Err(bad(format!("{} is not empty and holds no virl dataset manifest", root.display())));
     }
     // Record the spec first, so a resumed run knows what the folder is for.

@@ -43,7 +43,7 @@ impl TrainVideo {
     ) -> Result<Self> {
         let name = name.into();
         let frame_bytes = size_px * size_px * 3;
-        if size_px == 0 || frames.is_empty() || frames.len() % frame_bytes != 0 {
+        if size_px == 0 || frames.is_empty() || !frames.len().is_multiple_of(frame_bytes) {
             return Err(VirlError::input(format!(
                 "video {name}: {} bytes is not a whole number of {size_px} x {size_px} x 3 frames",
                 frames.len()

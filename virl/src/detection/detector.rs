@@ -756,7 +756,7 @@ impl TrackingDetector {
     pub fn detect_video(&mut self, frames_thw3: &[u8], height: usize, width: usize) -> Result<Vec<TrackedBoxes>> {
         let frame = height.checked_mul(width).and_then(|n| n.checked_mul(3)).filter(|&n| n > 0);
         let frame = match frame {
-            Some(f) if frames_thw3.len() % f == 0 => f,
+            Some(f) if frames_thw3.len().is_multiple_of(f) => f,
             _ => {
                 return Err(VirlError::input(format!(
                     "video has {} bytes, not a whole number of {height} x {width} x 3 frames",

@@ -41,8 +41,8 @@ impl ObjectDecoderConfig {
             return Err(VirlError::config("decoder: channels must be non-empty and positive"));
         }
         if self.target_size_px == 0
-            || image_size_px % self.target_size_px != 0
-            || self.target_size_px % (1 << stages) != 0
+            || !image_size_px.is_multiple_of(self.target_size_px)
+            || !self.target_size_px.is_multiple_of(1 << stages)
         {
             return Err(VirlError::config(format!(
                 "decoder: target_size_px {} must divide image_size_px {image_size_px} and be a \

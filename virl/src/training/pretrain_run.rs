@@ -177,6 +177,7 @@ pub fn pretrain(
 ) -> Result<Value> {
     let (mut config, schedule) = spec.resolve()?;
     let embodiments = spec.embodiment_names()?;
+    let _lock = crate::FolderLock::acquire(&spec.out, "pretraining run")?;
     let size = config.image_size_px();
     let t0 = Instant::now();
     let filter = VideoFilter {

@@ -365,13 +365,13 @@ impl Pretrainer {
         while self.step < steps {
             let mut log = self.train_step(train)?;
             let last = self.step == steps;
-            if !valid.is_empty() && ((opts.eval_every > 0 && self.step % opts.eval_every == 0) || last) {
+            if !valid.is_empty() && ((opts.eval_every > 0 && self.step.is_multiple_of(opts.eval_every)) || last) {
                 let t0 = Instant::now();
                 log.valid_kendall_tau = self.validate(valid, opts.eval_stride)?;
                 log.seconds += t0.elapsed().as_secs_f64();
             }
             self.append_log(&log)?;
-            if (opts.checkpoint_every > 0 && self.step % opts.checkpoint_every == 0) || last {
+            if (opts.checkpoint_every > 0 && self.step.is_multiple_of(opts.checkpoint_every)) || last {
                 self.save_state()?;
             }
             progress(&log);
