@@ -4,6 +4,7 @@ reward="virl" refuses a baseline's folder; eval_reward and rollout run from the 
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import gymnasium as gym
@@ -13,6 +14,7 @@ import pytest
 import virl
 import virl.demos
 import virl.jobs
+from virl.folder_lock import FolderLock
 
 
 @pytest.fixture(scope="module")
@@ -85,3 +87,24 @@ def test_bad_job_specs_are_input_errors(tmp_path: Path) -> None:
         virl.jobs.pretrain(data=tmp_path, out=tmp_path / "o", method="sirl", preset="tiny")
     with pytest.raises(virl.EncoderError):
         virl.jobs.eval_reward(encoder=str(tmp_path / "missing"), env={"embodiment": "gripper", "debris": 1})
+
+
+def test_pretraining_reports_progress_and_refuses_a_folder_being_written(demos: Path, tmp_path: Path) -> None:
+    seen: list[tuple[int, int, float, str | None]] = []
+    out = tmp_path / "xirl"
+    tiny = {"data": demos, "out": out, "method": "xirl", "preset": "tiny"}
+    virl.jobs.pretrain(**tiny, steps=3, eval_every=3, progress=lambda *a: seen.append(a))
+    steps = [s for s, _total, _loss, line in seen if line is None]
+    assert steps == [1, 2, 3] and all(total == 3 for _s, total, _l, line in seen if line is None)
+    assert any(line is not None and "loaded" in line for *_, line in seen)
+    # The folder's lock is the one Python's FolderLock takes: a run on a held folder is refused.
+    with FolderLock(out, "pretraining run"), pytest.raises(virl.BusyError, match=str(os.getpid())):
+        virl.jobs.pretrain(**tiny, steps=4, progress=False)
+    with (
+        FolderLock(demos, "dataset"),
+        pytest.raises(virl.BusyError, match="being written by another process"),
+    ):
+        virl.demos.generate(demos, embodiments=["shortstick", "longstick"], debris=[1], episodes=3,
+                            valid_fraction=0.34, size=32, seed=1, progress=False)  # fmt: skip
+    # Released: the run goes on.
+    assert virl.jobs.pretrain(**tiny, steps=4, progress=False)["steps"] == 4

@@ -13,6 +13,7 @@ import pytest
 
 pytest.importorskip("torchrl")
 pytest.importorskip("yaml")
+pytest.importorskip("omegaconf")
 
 SCRIPT = Path(__file__).resolve().parents[1] / "examples" / "sac" / "train_sac.py"
 # 2 envs x 4 steps per batch; learning starts at 96 steps, one eval at 192.
@@ -22,7 +23,6 @@ TINY = [
     "--embodiment", "gripper",
     "--seed", "0",
     "--num-envs", "2",
-    "--set", "collector.steps_per_batch=4",
     "--init-random-steps", "96",
     "--eval-every", "192",
     "--eval-episodes", "3",
@@ -30,6 +30,7 @@ TINY = [
     "--hidden", "32,32",
     "--batch-size", "32",
     "--no-progress",
+    "collector.steps_per_batch=4",
 ]  # fmt: skip
 
 

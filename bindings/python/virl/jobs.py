@@ -10,6 +10,8 @@ released): pretraining of any method, reward evaluation and learned-reward rollo
                                                     "partial_progress_layouts": 20})
     report["partial_progress"]["kendall_tau"]
 
+``pretrain`` shows a progress bar on stderr (``progress=False`` for none, or a callable
+``(step, total, loss, line)``: after each step with ``line`` None, and with each status line).
 Keywords are the fields of the Rust specs (``virl::PretrainSpec``,
 ``virl::evaluation::EvalRewardSpec``, ``RolloutSpec``; unknown keywords are an ``InputError``
 naming them); each returns the JSON report as a dict, the same object the command prints.
@@ -18,7 +20,10 @@ naming them); each returns the JSON report as a dict, the same object the comman
 from __future__ import annotations
 
 import json
+import math
 import os
+import sys
+from collections.abc import Callable
 from typing import Any
 
 from virl import _native
@@ -30,9 +35,27 @@ def _spec(kwargs: dict[str, Any]) -> str:
     return json.dumps({k: os.fspath(v) if isinstance(v, os.PathLike) else v for k, v in kwargs.items()})
 
 
-def pretrain(**spec: Any) -> dict[str, Any]:
-    """Pretrains (or resumes) an encoder; required: ``data``, ``out``, ``method``, ``preset``."""
-    result: dict[str, Any] = json.loads(_native.pretrain(_spec(spec)))
+ProgressFn = Callable[[int, int, float, "str | None"], object]
+
+
+def _bar(step: int, total: int, loss: float, line: str | None) -> None:
+    """A one-line progress bar on stderr; status lines above it."""
+    if line is not None:
+        sys.stderr.write(f"\r{line}\n")
+    else:
+        width = 30
+        filled = width * step // max(total, 1)
+        shown = f"{loss:.4f}" if math.isfinite(loss) else "-"
+        end = "\n" if step >= total else ""
+        sys.stderr.write(f"\r[{'#' * filled}{'.' * (width - filled)}] step {step}/{total} loss {shown}{end}")
+    sys.stderr.flush()
+
+
+def pretrain(*, progress: bool | ProgressFn = True, **spec: Any) -> dict[str, Any]:
+    """Pretrains (or resumes) an encoder; required: ``data``, ``out``, ``method``, ``preset``.
+    Raises ``virl.BusyError`` when another process is writing ``out``."""
+    callback = _bar if progress is True else (progress or None)
+    result: dict[str, Any] = json.loads(_native.pretrain(_spec(spec), callback))
     return result
 
 

@@ -1,20 +1,12 @@
-"""Factories for ``train_sac.py``, in the shape of TorchRL's ``sota-implementations/sac/utils.py``.
-
-Environment (a native ``gym.make_vec`` vector env behind ``GymWrapper``, state stacked 3 frames),
+"""The ``make_*`` factories of SAC, in the shape of TorchRL's ``sota-implementations/sac/utils.py``:
+environment (a native ``gym.make_vec`` vector env behind ``GymWrapper``, state stacked 3 frames),
 collector, replay buffer, SAC agent (``TanhNormal`` actor, twin ``ValueOperator`` critics), loss
-and target updater, optimisers, and the logging helpers (CSV, optional TensorBoard, progress bar).
-The config is a plain nested dict (``config.yaml``, read by ``train_sac.py``).
+and target updater, optimisers. The config is the plain nested dict of :mod:`virl.rl.config`.
 """
 
 from __future__ import annotations
 
-import csv
 import math
-import os
-import sys
-import time
-from collections.abc import Mapping
-from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -48,18 +40,27 @@ Config = dict[str, Any]
 # -----------
 
 
+#: ``env.reward``: the env's own dense reward (``env``), its sparse reward (the fraction of debris
+#: in the goal), or a learned one (``learned``: any method's encoder folder; ``virl``: a VIRL
+#: encoder, ``builtin:<embodiment>`` or a folder).
+REWARDS = ("env", "sparse", "learned", "virl")
+
+
 def env_kwargs(cfg: Config, learned_reward: bool = True) -> dict[str, Any]:
-    """Keywords for ``gym.make_vec``: the embodiment, extra ``env.kwargs`` and, only for the
-    learned reward (and ``learned_reward``), ``reward="virl"`` and ``encoder=`` (the env's default
-    reward otherwise)."""
+    """Keywords for ``gym.make_vec``: the embodiment, extra ``env.kwargs`` and, for the training
+    env (``learned_reward``), the reward of ``env.reward`` with its ``encoder=`` (the env's
+    default, dense reward otherwise)."""
     env_cfg = cfg["env"]
     kwargs: dict[str, Any] = {"embodiment": env_cfg["embodiment"], **(env_cfg.get("kwargs") or {})}
-    if env_cfg["reward"] not in ("env", "virl"):
-        raise ValueError(f"env.reward must be 'env' or 'virl', got {env_cfg['reward']!r}")
-    if env_cfg["reward"] == "virl" and learned_reward:
-        kwargs["reward"] = "virl"
-        if env_cfg.get("encoder"):
+    reward = env_cfg["reward"]
+    if reward not in REWARDS:
+        raise ValueError(f"env.reward must be one of {', '.join(REWARDS)}, got {reward!r}")
+    if learned_reward and reward != "env":
+        kwargs["reward"] = reward
+        if reward in ("learned", "virl") and env_cfg.get("encoder"):
             kwargs["encoder"] = env_cfg["encoder"]
+    elif not learned_reward:
+        kwargs.pop("missed_detection_p", None)  # only a learned reward takes it
     return kwargs
 
 
@@ -340,142 +341,12 @@ def make_optimizer(cfg: Config, loss_module: LossModule) -> dict[str, optim.Adam
     }
 
 
-# ====================================================================
-# Logging
-# -------
-
-CSV_FIELDS = (
-    "env_steps",
-    "updates",
-    "wall_s",
-    "eval_score_mean",
-    "eval_success_rate",
-    "eval_return_mean",
-    "train_return_mean",
-    "loss_actor",
-    "loss_qvalue",
-    "loss_alpha",
-    "alpha",
-    "entropy",
-)
-
-
-class MetricsLogger:
-    """One CSV row per evaluation (``metrics.csv``) and, if ``torch.utils.tensorboard`` imports
-    (it needs the ``tensorboard`` package), the same scalars as TensorBoard events."""
-
-    def __init__(self, out_dir: Path, tensorboard: bool, resume_steps: int | None) -> None:
-        self.path = out_dir / "metrics.csv"
-        self.rows: list[dict[str, Any]] = []
-        if resume_steps is not None and self.path.exists():
-            # Keep the rows up to the checkpoint; later ones are redone after the resume.
-            with self.path.open(newline="") as f:
-                self.rows = [r for r in csv.DictReader(f) if int(r["env_steps"]) <= resume_steps]
-        with self.path.open("w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=CSV_FIELDS)
-            writer.writeheader()
-            writer.writerows(self.rows)
-        self.writer = None
-        if tensorboard:
-            try:
-                from torch.utils.tensorboard import SummaryWriter
-            except ImportError:
-                print("tensorboard is not installed: TensorBoard logging is off", file=sys.stderr)
-            else:
-                self.writer = SummaryWriter(log_dir=str(out_dir / "tensorboard"))
-
-    def log(self, row: Mapping[str, Any]) -> None:
-        row = {k: row.get(k, "") for k in CSV_FIELDS}
-        self.rows.append(row)
-        with self.path.open("a", newline="") as f:
-            csv.DictWriter(f, fieldnames=CSV_FIELDS).writerow(row)
-        log_metrics(self.writer, row, int(row["env_steps"]))
-
-    def close(self) -> None:
-        if self.writer is not None:
-            self.writer.close()
-
-
-def log_metrics(writer: Any, metrics: Mapping[str, Any], step: int) -> None:
-    """Writes the finite numeric metrics as TensorBoard scalars (no-op without a writer)."""
-    if writer is None:
-        return
-    for name, value in metrics.items():
-        if name == "env_steps" or value == "" or value is None:
-            continue
-        value = float(value)
-        if math.isfinite(value):
-            writer.add_scalar(f"sac/{name}", value, step)
-    writer.flush()
-
-
-class Progress:
-    """``tqdm`` if it is installed, else a line to stderr every 10% of the run."""
-
-    def __init__(self, total: int, initial: int, enabled: bool) -> None:
-        self.total, self.n, self.initial, self.enabled = total, initial, initial, enabled
-        self.bar: Any = None
-        self.next_print = initial
-        self.start = time.monotonic()
-        if enabled:
-            try:
-                from tqdm import tqdm
-            except ImportError:
-                pass
-            else:
-                self.bar = tqdm(total=total, initial=initial, unit="step", dynamic_ncols=True)
-
-    def update(self, n: int, postfix: Mapping[str, Any] | None = None) -> None:
-        self.n += n
-        if not self.enabled:
-            return
-        if self.bar is not None:
-            self.bar.update(n)
-            if postfix:
-                self.bar.set_postfix(postfix, refresh=False)
-        elif self.n >= self.next_print:
-            rate = (self.n - self.initial) / max(time.monotonic() - self.start, 1e-9)
-            extra = " ".join(f"{k}={v}" for k, v in (postfix or {}).items())
-            print(f"[{self.n}/{self.total}] {rate:.0f} steps/s {extra}", file=sys.stderr, flush=True)
-            self.next_print = self.n + max(self.total // 10, 1)
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
-
-
-def save_plot(rows: list[dict[str, Any]], path: Path, title: str) -> bool:
-    """eval_score (and success rate) against env steps as a PNG; False without matplotlib."""
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        return False
-    steps = [int(r["env_steps"]) for r in rows]
-    fig, ax = plt.subplots(figsize=(6, 4))
-    ax.plot(steps, [float(r["eval_score_mean"]) for r in rows], marker="o", label="mean eval_score")
-    ax.plot(steps, [float(r["eval_success_rate"]) for r in rows], ls="--", label="success rate")
-    ax.set(xlabel="env steps", ylabel="eval_score", ylim=(-0.02, 1.02), title=title)
-    ax.grid(alpha=0.3)
-    ax.legend(loc="lower right")
-    fig.tight_layout()
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    os.replace(tmp, path)
-    return True
-
-
 __all__ = [
-    "CSV_FIELDS",
-    "MetricsLogger",
-    "Progress",
+    "REWARDS",
+    "UNSATURATED_RANGE",
     "apply_env_transforms",
     "env_kwargs",
     "env_maker",
-    "log_metrics",
     "make_collector",
     "make_environment",
     "make_loss_module",
@@ -484,5 +355,5 @@ __all__ = [
     "make_replay_buffer",
     "make_sac_agent",
     "max_episode_steps",
-    "save_plot",
+    "target_entropy",
 ]

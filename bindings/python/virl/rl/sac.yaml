@@ -1,13 +1,16 @@
-# SAC on VIRL Sweep-to-Goal. `base` holds every key; a preset overrides some of them; the CLI
-# overrides both (`--total-steps`, ..., or `--set key.sub=value` for any key).
+# SAC on VIRL Sweep-to-Goal (virl.rl.config, OmegaConf). `base` holds every key; a preset
+# overrides some of them; the command line overrides both (`--total-steps`, ..., or any key as a
+# trailing `key.sub=value`). The benchmark's budgets pick a preset and override keys the same way.
 base:
+  preset: null               # set to the preset's name when a config is loaded
   seed: 0
   threads: 1                 # torch.set_num_threads
   env:
     id: VIRL-SweepToGoal-1debris
     embodiment: gripper
-    reward: env              # env: the env's own (dense) reward; virl: the learned reward
-    encoder: null            # with reward virl: builtin:<embodiment> or a checkpoint path
+    reward: env              # env (the env's own, dense), sparse, learned (any method's encoder
+                             # folder) or virl (a VIRL encoder: builtin:<embodiment> or a folder)
+    encoder: null            # with reward learned / virl: the encoder
     frame_stack: 3           # XIRL stacks 3 state vectors
     reward_scale: 1.0        # the learner's reward: reward * reward_scale + reward_loc (training env
     reward_loc: 0.0          # only; eval returns are the env's). The env never terminates, so a shift

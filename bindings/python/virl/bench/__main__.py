@@ -1,0 +1,5 @@
+"""``python -m virl.bench``: see :mod:`virl.bench.cli`."""
+
+from virl.bench.cli import main
+
+main()

@@ -1,0 +1,191 @@
+"""``virl-bench`` (or ``python -m virl.bench``): the benchmark grid.
+
+    virl-bench run --tasks extrapolation-2to3,extrapolation-1to3 --methods virl,xirl \\
+        --embodiments long_stick,medium_stick --seeds 3 --budget cpu --out bench/cpu --jobs 2
+    virl-bench run ... --executor ray [--ray-address auto]
+    virl-bench report bench/cpu
+
+``run`` expands the grid into stages, skips the finished ones, runs the rest (resuming what
+they had written) and writes the report; a failed stage is reported and its dependents are
+skipped, the rest goes on, and the next run retries it (exit status 1 while any failed).
+Trailing ``key=value`` arguments override the grid's config (``virl/bench/conf/grid.yaml``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from virl.bench.executors import Event, LocalExecutor, RayExecutor
+from virl.bench.grid import EMBODIMENTS, expand, load_grid
+from virl.bench.store import Stage, read_json, write_json_atomic
+from virl.errors import VirlError
+from virl.folder_lock import FolderLock
+
+__all__ = ["main", "run"]
+
+
+def _csv(text: str | None) -> list[str] | None:
+    return None if text is None else [t.strip() for t in text.split(",") if t.strip()]
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(
+        prog="virl-bench", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="run (or resume) a grid, then report it")
+    r.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="override a key of the grid config")
+    r.add_argument("--tasks", help="comma separated (default: every task)")
+    r.add_argument("--methods", help="comma separated (default: every method)")
+    r.add_argument(
+        "--embodiments", help=f"held-out embodiments, comma separated (default: {','.join(EMBODIMENTS)})"
+    )
+    r.add_argument("--seeds", type=int, default=1, help="seeds 0..N-1 (default 1)")
+    r.add_argument("--budget", default="smoke", help="smoke (default), cpu, paper, or one of --config")
+    r.add_argument("--out", type=Path, required=True, help="the benchmark's folder")
+    r.add_argument("--config", type=Path, help="a grid config merged over the package's")
+    r.add_argument("--executor", choices=("local", "ray"), default="local")
+    r.add_argument("--ray-address", help="a running Ray cluster (default: start a local Ray instance)")
+    r.add_argument("--jobs", type=int, help="parallel stages (default: CPU cores / the budget's threads)")
+    r.add_argument("--no-progress", action="store_true", help="no progress bar (the stage lines stay)")
+    r.add_argument("--dry-run", action="store_true", help="list the stages and their status, run nothing")
+    rep = sub.add_parser("report", help="write the CSVs, figures and summary of a benchmark folder")
+    rep.add_argument("out", type=Path)
+    return p.parse_args(argv)
+
+
+class _Progress:
+    """A bar over the grid's stages and one line per stage event."""
+
+    def __init__(self, total: int, initial: int, enabled: bool, log_path: Path) -> None:
+        self.bar: Any = None
+        self.log = log_path.open("a")
+        if enabled:
+            try:
+                from tqdm import tqdm
+            except ImportError:
+                pass
+            else:
+                self.bar = tqdm(
+                    total=total, initial=initial, unit="stage", dynamic_ncols=True, file=sys.stderr
+                )
+
+    def line(self, text: str) -> None:
+        stamped = f"{time.strftime('%H:%M:%S')} {text}"
+        print(stamped, file=self.log, flush=True)
+        if self.bar is not None:
+            self.bar.write(stamped, file=sys.stderr)
+        else:
+            print(stamped, file=sys.stderr, flush=True)
+
+    def event(self, root: Path, e: Event) -> None:
+        folder = e.stage.folder(root)
+        if e.kind == "start":
+            self.line(f"start   {e.stage.id}")
+        elif e.kind == "done":
+            self.line(f"done    {e.stage.id} ({e.seconds:.0f} s)")
+        elif e.kind == "failed":
+            self.line(f"FAILED  {e.stage.id}: {e.error.splitlines()[0] if e.error else ''} -> {folder}")
+        else:
+            self.line(f"skipped {e.stage.id}: {e.error}")
+        if e.kind != "start" and self.bar is not None:
+            self.bar.update(1)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+        self.log.close()
+
+
+def _merge_cells(root: Path, new: list[dict[str, Any]], stages: list[Stage], budget: str) -> None:
+    """``grid.json``: every cell and stage any run put in this folder (a later run with another
+    grid adds to it), so the report covers the folder."""
+    path = root / "grid.json"
+    old = read_json(path) if path.is_file() else {"cells": [], "stages": {}, "budgets": []}
+    key = lambda c: (c["task"], c["method"], c["embodiment"], c["seed"], c["missed_detection_p"])  # noqa: E731
+    cells = {key(c): c for c in old["cells"]}
+    cells.update({key(c): c for c in new})
+    all_stages = dict(old["stages"])
+    all_stages.update({s.id: s.to_dict() for s in stages})
+    budgets = sorted(set(old.get("budgets", [])) | {budget})
+    write_json_atomic(path, {"cells": list(cells.values()), "stages": all_stages, "budgets": budgets})
+
+
+def run(args: argparse.Namespace) -> int:
+    grid = load_grid(args.config, args.overrides)
+    plan = expand(
+        grid,
+        budget=args.budget,
+        tasks=_csv(args.tasks),
+        methods=_csv(args.methods),
+        embodiments=_csv(args.embodiments),
+        seeds=args.seeds,
+    )
+    root: Path = args.out
+    root.mkdir(parents=True, exist_ok=True)
+    threads = int(grid["budgets"][args.budget].get("threads", 1))
+    jobs = args.jobs or max(1, (os.cpu_count() or 1) // threads)
+    status = {s.id: s.status(root) for s in plan.stages}
+    n_done = sum(v == "done" for v in status.values())
+    if args.dry_run:
+        for s in plan.stages:
+            print(f"{status[s.id]:8} {s.id}")
+        print(f"{len(plan.stages)} stages, {n_done} done, {len(plan.cells)} cells")
+        return 0
+    # One `run` per folder at a time; the stages lock their own folders too.
+    with FolderLock(root, "benchmark"):
+        _merge_cells(root, [c.to_dict() for c in plan.cells], plan.stages, args.budget)
+        progress = _Progress(len(plan.stages), n_done, not args.no_progress, root / "bench.log")
+        progress.line(
+            f"grid: {len(plan.stages)} stages ({n_done} done), {len(plan.cells)} cells, "
+            f"budget {args.budget}, executor {args.executor}, {jobs} jobs x {threads} threads, in {root}"
+        )
+        t0 = time.monotonic()
+        executor = (
+            LocalExecutor(jobs, threads)
+            if args.executor == "local"
+            else RayExecutor(args.ray_address, None if args.ray_address else jobs, threads)
+        )
+        try:
+            outcome = executor.run(root, plan.stages, lambda e: progress.event(root, e))
+        finally:
+            progress.line(f"grid finished in {time.monotonic() - t0:.0f} s")
+            progress.close()
+    from virl.bench.report import write_report
+
+    summary = write_report(root)
+    print(
+        json.dumps(
+            {
+                "stages": len(plan.stages),
+                "done_before": n_done,
+                "done_now": len(outcome.done),
+                "failed": outcome.failed,
+                "skipped": len(outcome.skipped),
+                "report": str(summary),
+                "wall_s": round(time.monotonic() - t0, 1),
+            }
+        )
+    )
+    return 1 if outcome.failed or outcome.skipped else 0
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parse_args(argv)
+    try:
+        if args.command == "run":
+            code = run(args)
+        else:
+            from virl.bench.report import write_report
+
+            print(write_report(args.out))
+            code = 0
+    except VirlError as e:
+        raise SystemExit(f"error: {e}") from None
+    raise SystemExit(code)

@@ -1,0 +1,298 @@
+"""``virl-bench report DIR``: the files a reader opens, from a benchmark folder's ``grid.json``
+and its stages' results (whatever is done so far):
+
+    DIR/report/
+        curves.csv            every SAC evaluation: task, row, embodiment, seed, p, env steps,
+                              eval score, wall seconds
+        final_scores.csv      each SAC run's final eval score and the random policy's
+        reward_quality.csv    every reward-quality number of every (task, method, embodiment, seed, p)
+        reward_quality.md     method x task x embodiment: Spearman and partial-progress tau, mean +- std
+        <task>[-p<p>].png     the paper's layout: one panel per held-out embodiment, eval score
+                              against env steps, mean and spread over seeds, one line per method,
+                              the env's dense and sparse rewards and the random policy as references
+        summary.md            the tables and figures, and what is not done yet
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import statistics
+from collections import defaultdict
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+from virl.bench.store import read_json
+
+__all__ = ["write_report"]
+
+REFERENCES = ("env", "sparse", "random")
+QUALITY_FIELDS = (
+    "applicable",
+    "spearman_reward_time",
+    "last_above_first",
+    "kendall_tau",
+    "partial_progress_tau",
+    "random_corr_score",
+    "random_corr_env_reward",
+    "expert_corr_score",
+    "expert_corr_env_reward",
+    "reward_frames_per_s",
+)
+
+
+def _write_csv(path: Path, fields: Sequence[str], rows: Iterable[dict[str, Any]]) -> None:
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    with tmp.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(fields))
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: r.get(k, "") for k in fields})
+    os.replace(tmp, path)
+
+
+def _write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _result(root: Path, stage_id: str | None) -> dict[str, Any] | None:
+    if stage_id is None:
+        return None
+    path = root / stage_id / "result.json"
+    return read_json(path) if path.is_file() else None
+
+
+def _quality_row(q: dict[str, Any]) -> dict[str, Any]:
+    row: dict[str, Any] = {"applicable": q.get("applicable", True)}
+    for k in ("spearman_reward_time", "last_above_first", "kendall_tau", "reward_frames_per_s"):
+        row[k] = q.get(k)
+    row["partial_progress_tau"] = (q.get("partial_progress") or {}).get("kendall_tau")
+    for kind in ("random", "expert"):
+        r = q.get(f"{kind}_rollouts") or {}
+        row[f"{kind}_corr_score"] = r.get("corr_reward_score")
+        row[f"{kind}_corr_env_reward"] = r.get("corr_reward_env_reward")
+    return row
+
+
+def _mean_std(values: Sequence[float]) -> tuple[float, float]:
+    vals = [v for v in values if v is not None and math.isfinite(v)]
+    if not vals:
+        return math.nan, math.nan
+    return statistics.fmean(vals), (statistics.pstdev(vals) if len(vals) > 1 else 0.0)
+
+
+def _fmt(values: Sequence[float], digits: int = 2) -> str:
+    m, s = _mean_std(values)
+    if math.isnan(m):
+        return "-"
+    return f"{m:.{digits}f}" if len(values) < 2 else f"{m:.{digits}f} ± {s:.{digits}f}"
+
+
+def _panel_key(cell: dict[str, Any]) -> str:
+    p = float(cell["missed_detection_p"])
+    return cell["task"] if p == 0 else f"{cell['task']}-p{p:g}"
+
+
+def _plot(
+    path: Path, title: str, curves: dict[str, dict[str, list[list[list[float]]]]], randoms: dict[str, float]
+) -> bool:
+    """One panel per embodiment: mean +- std over seeds (truncated to the shortest run), one
+    line per row; references dashed, random dotted."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return False
+    embs = sorted(curves)
+    fig, axes = plt.subplots(1, len(embs), figsize=(4.2 * len(embs), 3.6), squeeze=False, sharey=True)
+    for ax, emb in zip(axes[0], embs, strict=True):
+        for row, runs in sorted(curves[emb].items(), key=lambda kv: (kv[0] in REFERENCES, kv[0])):
+            n = min(len(r) for r in runs)
+            if n == 0:
+                continue
+            steps = [runs[0][i][0] / 1000 for i in range(n)]
+            mean = [statistics.fmean(r[i][1] for r in runs) for i in range(n)]
+            std = [statistics.pstdev([r[i][1] for r in runs]) if len(runs) > 1 else 0.0 for i in range(n)]
+            style = {"ls": "--"} if row in ("env", "sparse") else {}
+            label = {"env": "env reward (dense)", "sparse": "env reward (sparse)"}.get(row, row)
+            (line,) = ax.plot(steps, mean, marker="o", ms=3, label=f"{label} (n={len(runs)})", **style)
+            low = [m - s for m, s in zip(mean, std, strict=True)]
+            high = [m + s for m, s in zip(mean, std, strict=True)]
+            ax.fill_between(steps, low, high, color=line.get_color(), alpha=0.15)
+        if emb in randoms:
+            ax.axhline(randoms[emb], color="gray", ls=":", label="random policy")
+        ax.set(title=f"held out: {emb}", xlabel="env steps (thousands)", ylim=(-0.02, 1.02))
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("eval score")
+    axes[0][-1].legend(fontsize=7, loc="upper left")
+    fig.suptitle(title)
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)
+    return True
+
+
+def write_report(root: str | os.PathLike[str]) -> Path:
+    """Writes ``root/report/`` from what is done; returns the summary's path."""
+    root = Path(root)
+    grid_path = root / "grid.json"
+    if not grid_path.is_file():
+        from virl.errors import InputError
+
+        raise InputError(
+            f"{root}: no grid.json (not a benchmark folder; run `virl-bench run --out {root}` first)"
+        )
+    grid = read_json(grid_path)
+    out = root / "report"
+    out.mkdir(exist_ok=True)
+    cells: list[dict[str, Any]] = grid["cells"]
+
+    curve_rows: list[dict[str, Any]] = []
+    final_rows: list[dict[str, Any]] = []
+    quality_rows: list[dict[str, Any]] = []
+    missing: set[str] = set()
+    # panel -> embodiment -> row -> [curve per seed]
+    curves: dict[str, dict[str, dict[str, list[list[list[float]]]]]] = defaultdict(lambda: defaultdict(dict))
+    randoms: dict[str, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
+    finals: dict[tuple[str, str, str], list[float]] = defaultdict(list)
+    for c in cells:
+        base = {k: c[k] for k in ("task", "method", "embodiment", "seed", "missed_detection_p")}
+        panel = _panel_key(c)
+        for sid in c["stages"].values():
+            if _result(root, sid) is None:
+                missing.add(sid)
+        if "random" in c["stages"]:
+            r = _result(root, c["stages"]["random"])
+            if r is not None:
+                randoms[panel][c["embodiment"]].append(float(r["eval_score_mean"]))
+                final_rows.append({**base, "final_eval_score": r["eval_score_mean"], "env_steps": 0})
+                finals[(panel, c["method"], c["embodiment"])].append(float(r["eval_score_mean"]))
+        if "sac" in c["stages"]:
+            r = _result(root, c["stages"]["sac"])
+            if r is not None:
+                curve = r.get("curve") or []
+                run_dir = root / c["stages"]["sac"] / "run" / "metrics.csv"
+                walls: dict[int, str] = {}
+                if run_dir.is_file():
+                    with run_dir.open(newline="") as f:
+                        walls = {int(m["env_steps"]): m["wall_s"] for m in csv.DictReader(f)}
+                for steps, score in curve:
+                    curve_rows.append(
+                        {**base, "env_steps": steps, "eval_score": score, "wall_s": walls.get(int(steps), "")}
+                    )
+                curves[panel][c["embodiment"]].setdefault(c["method"], []).append(curve)
+                final_rows.append(
+                    {**base, "final_eval_score": r.get("final_eval_score"), "env_steps": r.get("env_steps"),
+                     "wall_s": r.get("wall_s"), "env_steps_per_s": r.get("env_steps_per_s")}
+                )  # fmt: skip
+                if r.get("final_eval_score") is not None:
+                    finals[(panel, c["method"], c["embodiment"])].append(float(r["final_eval_score"]))
+        elif c["method"] not in REFERENCES:
+            final_rows.append({**base, "final_eval_score": "n/a"})
+        if "quality" in c["stages"]:
+            q = _result(root, c["stages"]["quality"])
+            if q is not None:
+                quality_rows.append({**base, **_quality_row(q)})
+
+    base_fields = ("task", "method", "embodiment", "seed", "missed_detection_p")
+    _write_csv(out / "curves.csv", (*base_fields, "env_steps", "eval_score", "wall_s"), curve_rows)
+    _write_csv(
+        out / "final_scores.csv",
+        (*base_fields, "final_eval_score", "env_steps", "wall_s", "env_steps_per_s"),
+        final_rows,
+    )
+    _write_csv(out / "reward_quality.csv", (*base_fields, *QUALITY_FIELDS), quality_rows)
+
+    figures = []
+    for panel in sorted(curves):
+        rand = {e: statistics.fmean(v) for e, v in randoms[panel].items() if v}
+        path = out / f"{panel}.png"
+        if _plot(path, f"{panel}: SAC eval score on the held-out embodiment", curves[panel], rand):
+            figures.append(path.name)
+
+    # Reward-quality table: method x (task, embodiment), Spearman and partial-progress tau.
+    q_by: dict[tuple[str, str, str], list[dict[str, Any]]] = defaultdict(list)
+    for r in quality_rows:
+        q_by[(_panel_key(r), r["method"], r["embodiment"])].append(r)
+    panels = sorted({k[0] for k in q_by})
+    methods = sorted({k[1] for k in q_by})
+    embs = sorted({k[2] for k in q_by})
+
+    def quality_cell(rows: list[dict[str, Any]]) -> str:
+        if not rows:
+            return ""
+        if not all(r["applicable"] for r in rows):
+            return "n/a"
+        sp = _fmt([r["spearman_reward_time"] for r in rows])
+        pp = _fmt([r["partial_progress_tau"] for r in rows])
+        return f"{sp} / {pp}"
+
+    lines = [
+        "# Reward quality on the held-out embodiment",
+        "",
+        "Each cell: Spearman(reward, time) on the held-out embodiment's videos / Kendall's tau of the",
+        "partial-progress test (the expert stopped after k debris), mean ± std over seeds; n/a: the",
+        "method cannot take the task's object count.",
+        "",
+    ]
+    for panel in panels:
+        lines += [f"## {panel}", "", "| method | " + " | ".join(embs) + " |", "|---" * (len(embs) + 1) + "|"]
+        for m in methods:
+            lines.append(f"| {m} | " + " | ".join(quality_cell(q_by[(panel, m, e)]) for e in embs) + " |")
+        lines.append("")
+    _write_text(out / "reward_quality.md", "\n".join(lines))
+
+    # Final eval scores: rows x embodiments, per panel, with the fraction of the env reward's score.
+    summary = [
+        "# Benchmark summary",
+        "",
+        f"Folder: `{root}`; budgets run here: {', '.join(grid.get('budgets', []))}.",
+        "",
+    ]
+    n_stages = len(grid["stages"])
+    n_missing = len(missing & set(grid["stages"]))
+    summary.append(f"Stages: {n_stages} in the grid, {n_stages - n_missing} done.")
+    if missing:
+        summary.append(
+            f"Not done (yet, or failed: see `bench.log`): {len(missing)} stages; "
+            "the tables show what is done."
+        )
+    summary.append("")
+    for panel in sorted({_panel_key(c) for c in cells}):
+        rows = sorted({k[1] for k in finals if k[0] == panel}, key=lambda r: (r in REFERENCES, r))
+        pembs = sorted({k[2] for k in finals if k[0] == panel})
+        if not rows:
+            continue
+        summary += [f"## {panel}: final eval score (SAC, held-out embodiment)", ""]
+        if f"{panel}.png" in figures:
+            summary += [f"![{panel}]({panel}.png)", ""]
+        summary += ["| row | " + " | ".join(pembs) + " |", "|---" * (len(pembs) + 1) + "|"]
+        for row in rows:
+            vals = []
+            for e in pembs:
+                v = finals.get((panel, row, e), [])
+                env = finals.get((panel, "env", e), [])
+                frac = ""
+                if v and env and row not in REFERENCES and statistics.fmean(env) > 0:
+                    frac = f" ({statistics.fmean(v) / statistics.fmean(env):.0%} of env)"
+                vals.append(_fmt(v) + frac if v else "")
+            summary.append(f"| {row} | " + " | ".join(vals) + " |")
+        summary.append("")
+    summary += [
+        "## Reward quality",
+        "",
+        "See [reward_quality.md](reward_quality.md); numbers in `reward_quality.csv`,",
+        "curves in `curves.csv`, final scores in `final_scores.csv`.",
+        "",
+    ]
+    path = out / "summary.md"
+    _write_text(path, "\n".join(summary))
+    return path

@@ -1,0 +1,99 @@
+"""Where a stage lives and whether it is done: one folder per stage under the benchmark's
+output folder, named by a hash of the stage's full resolved config, holding that config.
+
+    OUT/<kind>/<label>-<hash>/
+        stage.json      the resolved config (what the hash is of)
+        result.json     written last, atomically: the stage is done
+        failed.json     the last failure's error (removed when a rerun starts)
+        log.txt         the stage's own output (progress, warnings)
+        .lock           held while a process runs the stage (virl.FolderLock)
+        ...             the job's files (data/, encoder/, run/)
+
+Re-running a grid skips stages with ``result.json`` and resumes the others from their files.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+__all__ = ["HASH_LEN", "Stage", "config_hash", "read_json", "write_json_atomic"]
+
+#: Hex digits of the config hash in a folder name.
+HASH_LEN = 12
+
+
+def canonical_json(value: Any) -> str:
+    """Sorted keys, no spaces, floats as Python's repr: the same config gives the same text."""
+    return json.dumps(value, sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+
+def config_hash(config: dict[str, Any]) -> str:
+    """SHA-256 of the canonical JSON of ``config``, first :data:`HASH_LEN` hex digits."""
+    return hashlib.sha256(canonical_json(config).encode()).hexdigest()[:HASH_LEN]
+
+
+def write_json_atomic(path: Path, value: Any) -> None:
+    """A temporary file in the same folder, then ``os.replace``: never half a file."""
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp.write_text(json.dumps(value, indent=1, sort_keys=True) + "\n")
+    os.replace(tmp, path)
+
+
+def read_json(path: Path) -> Any:
+    return json.loads(path.read_text())
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One job of the grid: its kind (``demos``, ``pretrain``, ``quality``, ``sac``,
+    ``random``), its resolved config (dependencies named by their ids inside it), the ids of
+    the stages it needs, and a readable label. ``id`` is ``<kind>/<label>-<hash>``, which is
+    also its folder relative to the benchmark's output folder."""
+
+    kind: str
+    config: dict[str, Any]
+    label: str
+    deps: tuple[str, ...] = ()
+    resources: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def hash(self) -> str:
+        return config_hash({"kind": self.kind, **self.config})
+
+    @property
+    def id(self) -> str:
+        return f"{self.kind}/{self.label}-{self.hash}"
+
+    def folder(self, root: Path) -> Path:
+        return root / self.id
+
+    def status(self, root: Path) -> str:
+        """``done``, ``failed`` (last attempt) or ``pending``."""
+        d = self.folder(root)
+        if (d / "result.json").is_file():
+            return "done"
+        if (d / "failed.json").is_file():
+            return "failed"
+        return "pending"
+
+    def result(self, root: Path) -> dict[str, Any] | None:
+        path = self.folder(root) / "result.json"
+        return read_json(path) if path.is_file() else None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "kind": self.kind,
+            "config": self.config,
+            "label": self.label,
+            "deps": list(self.deps),
+            "resources": self.resources,
+        }
+
+    @staticmethod
+    def from_dict(d: dict[str, Any]) -> Stage:
+        return Stage(d["kind"], d["config"], d["label"], tuple(d["deps"]), dict(d.get("resources", {})))

@@ -1,0 +1,5 @@
+"""``python -m virl.rl``: see :mod:`virl.rl.cli`."""
+
+from virl.rl.cli import main
+
+main()

@@ -1,0 +1,188 @@
+"""The benchmark runner (``virl-bench``): the grid's expansion, and a ``smoke`` grid run for
+real: killed mid-way and re-run without redoing finished stages, a failing stage that does not
+stop the others, and the same numbers on a local Ray instance as on the local pool."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("torchrl")
+pytest.importorskip("omegaconf")
+
+from safetensors.numpy import load_file
+
+from virl.bench.grid import expand, load_grid
+from virl.errors import ConfigError
+
+# A task whose pretraining cannot find its videos (no 5-debris demos): its stage fails for real.
+BROKEN = """
+tasks:
+  broken:
+    train: {dataset: standard, debris: [5]}
+    eval: {dataset: standard, debris: 3, variant: standard}
+    env: {id: VIRL-SweepToGoal-3debris, kwargs: {}}
+    embodiments: [gripper]
+    missed_detection_p: [0.0]
+"""
+GRID = ["--tasks", "extrapolation-2to3", "--methods", "xirl,graphirl-any", "--embodiments", "gripper"]
+
+
+def test_expansion_shares_stages_and_marks_fixed_count_methods() -> None:
+    grid = load_grid()
+    plan = expand(
+        grid,
+        budget="smoke",
+        tasks=["extrapolation-2to3", "missed-detection", "domain-shift"],
+        methods=["virl", "graphirl"],
+        embodiments=["gripper"],
+        seeds=2,
+    )
+    kinds = [s.kind for s in plan.stages]
+    # Datasets: standard (train and Task I eval) and domain_shift (Task III eval).
+    assert kinds.count("demos") == 2
+    # Pretraining: (2->3 shared by the ablation, 3 for Task III) x 2 methods x 2 seeds.
+    assert kinds.count("pretrain") == 2 * 2 * 2
+    # Quality: per (task, p): 2->3 p0, ablation p .1 .3 .5, Task III p0 -> 5 x 2 methods x 2 seeds.
+    assert kinds.count("quality") == 5 * 2 * 2
+    ids = [s.id for s in plan.stages]
+    assert len(ids) == len(set(ids))
+    # Every dependency comes before its stage.
+    seen: set[str] = set()
+    for s in plan.stages:
+        assert all(d in seen for d in s.deps), s.id
+        seen.add(s.id)
+    # GraphIRL's fixed count: no SAC from 2-debris training on 3 debris, but on Task III (3 -> 3).
+    by_task = {(c.task, c.method, c.seed, c.missed_detection_p): c.stages for c in plan.cells}
+    assert "sac" not in by_task[("extrapolation-2to3", "graphirl", 0, 0.0)]
+    assert "sac" in by_task[("extrapolation-2to3", "virl", 0, 0.0)]
+    assert "sac" in by_task[("domain-shift", "graphirl", 0, 0.0)]
+    # The same config hashes the same; a changed budget key changes every stage it reaches.
+    again = expand(
+        grid, budget="smoke", tasks=["extrapolation-2to3"], methods=["virl"], embodiments=["gripper"]
+    )
+    changed = expand(
+        load_grid(overrides=["budgets.smoke.pretrain.steps=3"]),
+        budget="smoke",
+        tasks=["extrapolation-2to3"],
+        methods=["virl"],
+        embodiments=["gripper"],
+    )
+    a = {s.id for s in again.stages}
+    b = {s.id for s in changed.stages}
+    assert {i for i in a if i.startswith("demos/")} == {i for i in b if i.startswith("demos/")}
+    assert {i for i in a if i.startswith("pretrain/")}.isdisjoint(b)
+    assert {i for i in a if "/env-" in i} == {i for i in b if "/env-" in i}  # references untouched
+    with pytest.raises(ConfigError, match="unknown tasks"):
+        expand(grid, budget="smoke", tasks=["nope"])
+    with pytest.raises(ConfigError, match="unknown budget"):
+        expand(grid, budget="huge")
+
+
+def bench(out: Path, *extra: str, timeout: float = 600) -> subprocess.CompletedProcess[str]:
+    cmd = [sys.executable, "-m", "virl.bench", "run", *GRID, "--budget", "smoke", "--out", str(out), *extra]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, check=False)
+
+
+def results(out: Path) -> dict[str, dict]:
+    return {str(p.parent.relative_to(out)): json.loads(p.read_text()) for p in out.glob("*/*/result.json")}
+
+
+def numbers(out: Path) -> dict[str, object]:
+    """What must not depend on the executor: the encoders' weights, the reward-quality numbers,
+    every SAC curve and the random policy's score."""
+    got: dict[str, object] = {}
+    for sid, r in results(out).items():
+        kind = sid.split("/")[0]
+        if kind == "pretrain":
+            # The tensors (the file's metadata names the data folder, which differs).
+            tensors = load_file(out / sid / "encoder" / "encoder.safetensors")
+            got[sid] = {k: v.tobytes() for k, v in sorted(tensors.items())}
+        elif kind == "quality":
+            got[sid] = [
+                r.get(k) for k in ("applicable", "spearman_reward_time", "kendall_tau", "partial_progress")
+            ]
+        elif kind == "sac":
+            got[sid] = r["curve"]
+        elif kind == "random":
+            got[sid] = r["eval_score_mean"]
+    return got
+
+
+@pytest.fixture(scope="module")
+def local_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The smoke grid plus a broken task on the local pool, killed once mid-way, then finished."""
+    out = tmp_path_factory.mktemp("bench") / "local"
+    cfg = out.parent / "broken.yaml"
+    cfg.write_text(BROKEN)
+    cmd = [
+        sys.executable, "-m", "virl.bench", "run", *GRID, "--tasks", "extrapolation-2to3,broken",
+        "--budget", "smoke", "--out", str(out), "--config", str(cfg), "--jobs", "2", "--no-progress",
+    ]  # fmt: skip
+    first_log = out.parent / "first-run.log"
+    with first_log.open("w") as log:
+        proc = subprocess.Popen(cmd, stdout=log, stderr=log, start_new_session=True)
+        deadline = time.monotonic() + 300
+        # Kill the whole process group once some stages are done and others are not.
+        while time.monotonic() < deadline and len(list(out.glob("pretrain/*/result.json"))) < 1:
+            assert proc.poll() is None, first_log.read_text()[-3000:]
+            time.sleep(0.1)
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    before = {p: p.stat().st_mtime_ns for p in out.glob("*/*/result.json")}
+    assert before, "nothing finished before the kill"
+    # Re-run: finishes, skipping what was done; the broken task's stage fails, the rest goes on.
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=600, check=False)
+    assert done.returncode == 1, done.stderr[-3000:]
+    for p, mtime in before.items():
+        assert p.stat().st_mtime_ns == mtime, f"{p} was redone"
+    return out
+
+
+def test_killed_grid_resumes_and_a_failure_stops_nothing_else(local_run: Path) -> None:
+    out = local_run
+    log = (out / "bench.log").read_text()
+    failed = [line for line in log.splitlines() if "FAILED" in line]
+    assert failed and all("broken" not in line or "pretrain/" in line for line in failed), log[-2000:]
+    assert "skipped" in log
+    broken = list(out.glob("pretrain/*/failed.json"))
+    assert len(broken) == 2, broken  # xirl and graphirl-any on the broken task
+    assert all("-d5-" in str(p) for p in broken)
+    # Everything of the real task is done: 1 dataset, 2 pretrain, 2 quality, 2 + 2 SAC, 1 random.
+    kinds = [sid.split("/")[0] for sid in results(out)]
+    assert kinds.count("demos") == 1 and kinds.count("pretrain") == 2 and kinds.count("quality") == 2
+    assert kinds.count("sac") == 4 and kinds.count("random") == 1
+    # Each stage folder holds the config it is named by.
+    for sid in results(out):
+        cfg = json.loads((out / sid / "stage.json").read_text())
+        assert cfg["kind"] == sid.split("/")[0]
+    # The report: CSVs, a figure in the paper's layout, the summary.
+    report = out / "report"
+    for name in ("curves.csv", "final_scores.csv", "reward_quality.csv", "reward_quality.md", "summary.md"):
+        assert (report / name).is_file(), name
+    assert (report / "extrapolation-2to3.png").is_file()
+    summary = (report / "summary.md").read_text()
+    assert "| xirl |" in summary and "| env |" in summary and "| random |" in summary
+    # A third run has nothing left to do but the broken stage, which it retries.
+    again = bench(out, "--tasks", "extrapolation-2to3", "--no-progress")
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert '"done_now": 0' in again.stdout
+
+
+def test_ray_gives_the_same_numbers_as_the_local_pool(local_run: Path, tmp_path: Path) -> None:
+    pytest.importorskip("ray")
+    out = tmp_path / "ray"
+    proc = bench(out, "--executor", "ray", "--jobs", "2", "--no-progress")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    ray_numbers = numbers(out)
+    local = numbers(local_run)
+    assert ray_numbers and set(ray_numbers) <= set(local)
+    for sid, value in ray_numbers.items():
+        assert value == local[sid], sid
