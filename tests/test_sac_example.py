@@ -102,3 +102,26 @@ def test_learned_reward_run_random_baseline_and_plot(tmp_path: Path) -> None:
     assert "| virl | 1 | 96 |" in proc.stdout
     pytest.importorskip("matplotlib")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_config_composes_presets_and_overrides_and_names_unknown_keys() -> None:
+    from virl.errors import ConfigError
+    from virl.rl.config import load_config, presets
+
+    assert {"cpu", "paper"} <= set(presets())
+    cpu = load_config("cpu")
+    paper = load_config("paper")
+    assert cpu["preset"] == "cpu" and paper["preset"] == "paper"
+    # The preset overrides the base; untouched keys keep the base's value.
+    assert cpu["network"]["hidden_sizes"] == [128, 128] and paper["network"]["hidden_sizes"] == [1024, 1024]
+    assert cpu["optim"]["gamma"] == paper["optim"]["gamma"] == 0.99
+    overrides = ["optim.tau=0.02", "network.hidden_sizes=[64,64]", "env.kwargs.variant=same_shape"]
+    cfg = load_config("cpu", overrides)
+    assert cfg["optim"]["tau"] == 0.02 and cfg["network"]["hidden_sizes"] == [64, 64]
+    assert cfg["env"]["kwargs"] == {"variant": "same_shape"}  # a free-form mapping takes new keys
+    with pytest.raises(ConfigError, match=r"optim\.taux"):
+        load_config("cpu", ["optim.taux=0.02"])
+    with pytest.raises(ConfigError, match="KEY=VALUE"):
+        load_config("cpu", ["optim.tau"])
+    with pytest.raises(ConfigError, match="unknown SAC preset 'gpu'"):
+        load_config("gpu")
