@@ -125,3 +125,20 @@ def test_config_composes_presets_and_overrides_and_names_unknown_keys() -> None:
         load_config("cpu", ["optim.tau"])
     with pytest.raises(ConfigError, match="unknown SAC preset 'gpu'"):
         load_config("gpu")
+
+
+# Importing TorchRL's collectors warns about its own deprecated classes.
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")
+def test_the_torch_device_is_checked_before_a_run_starts() -> None:
+    import torch
+
+    from virl.errors import ConfigError
+    from virl.rl.factories import torch_device
+
+    assert torch_device({"device": "cpu"}) == torch.device("cpu")
+    assert torch_device({}) == torch.device("cpu")
+    with pytest.raises(ConfigError, match="device"):
+        torch_device({"device": "tpu-ish"})
+    if not torch.cuda.is_available():
+        with pytest.raises(ConfigError, match="no CUDA device"):
+            torch_device({"device": "cuda"})

@@ -138,6 +138,11 @@ def expand(
     wanted = [_key(e) for e in _pick(embodiments, EMBODIMENTS, "embodiments")] if embodiments else None
     threads = int(b.get("threads", 1))
     resources = {"cpus": float(threads), "gpus": float(b.get("gpus", 0.0))}
+    # The budget's `device` (default cpu) is where SAC's torch side runs and, when not the CPU,
+    # the Rust jobs' candle device; named in a pretraining's or quality stage's config only when
+    # it is not the CPU, so that CPU stages keep their folders.
+    device = str(b.get("device", "cpu"))
+    on_device = {} if device == "cpu" else {"device": device}
 
     stages: dict[str, Stage] = {}
     cells: list[Cell] = []
@@ -167,6 +172,7 @@ def expand(
         layer = {
             "seed": seed,
             "threads": threads,
+            "device": device,
             "env": {"id": task["env"]["id"], "embodiment": emb, "reward": reward, "kwargs": kwargs},
             "collector": {"total_steps": int(total)},
         }
@@ -206,6 +212,7 @@ def expand(
                         "debris": [int(x) for x in t["train"]["debris"]],
                         "seed": seed,
                         **b["pretrain"],
+                        **on_device,
                     }
                     debris_label = "".join(str(x) for x in pcfg["debris"])
                     pre = add(
@@ -228,6 +235,7 @@ def expand(
                             "missed_detection_p": float(p),
                             "seed": seed,
                             **b["quality"],
+                            **on_device,
                         }
                         q = add(
                             Stage(

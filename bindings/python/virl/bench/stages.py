@@ -112,6 +112,7 @@ def _quality(cfg: dict[str, Any], folder: Path, root: Path, log: IO[str]) -> dic
         missed_detection_p=float(cfg["missed_detection_p"]),
         seed=int(cfg["seed"]),
         env=env,
+        **({"device": cfg["device"]} if "device" in cfg else {}),
     )
     report.pop("per_video", None)
     # Paths inside the report are this machine's; the stage's config names its inputs.

@@ -32,6 +32,7 @@ from torchrl.modules import MLP, BatchRenorm1d, ProbabilisticActor, TanhNormal, 
 from torchrl.objectives import CrossQLoss, LossModule, SACLoss, SoftUpdate
 
 import virl  # noqa: F401  (registers the VIRL-SweepToGoal-* ids)
+from virl.errors import ConfigError
 
 Config = dict[str, Any]
 
@@ -64,12 +65,30 @@ def env_kwargs(cfg: Config, learned_reward: bool = True) -> dict[str, Any]:
     return kwargs
 
 
+def torch_device(cfg: Config) -> torch.device:
+    """``device``: where the networks, the replay buffer and the updates live (``cpu``, ``cuda``,
+    ``cuda:1``, ``mps``). The simulator and a learned reward run in Rust either way (see the
+    Rust side's own ``device``); the env's tensors are moved to this device."""
+    name = str(cfg.get("device", "cpu"))
+    try:
+        device = torch.device(name)
+    except RuntimeError as e:
+        raise ConfigError(f"device: {e}") from None
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ConfigError(
+            f"device {name!r}: this torch sees no CUDA device (torch.cuda.is_available() is False)"
+        )
+    if device.type == "mps" and not torch.backends.mps.is_available():
+        raise ConfigError(f"device {name!r}: this torch has no MPS backend available")
+    return device
+
+
 def env_maker(cfg: Config, num_envs: int, learned_reward: bool = True) -> GymWrapper:
     """The native vector env (autoreset disabled, as TorchRL prefers) with ``eval_score`` read
     from ``info`` into the tensordict (root and ``"next"``)."""
     kwargs = env_kwargs(cfg, learned_reward)
     venv = gym.make_vec(cfg["env"]["id"], num_envs=num_envs, autoreset_mode="disabled", **kwargs)
-    env = GymWrapper(venv)
+    env = GymWrapper(venv, device=torch_device(cfg))
     spec = {"eval_score": Unbounded(shape=(num_envs,), dtype=torch.float32)}
     env.set_info_dict_reader(default_info_dict_reader(["eval_score"], spec=spec))
     return env
@@ -128,7 +147,7 @@ def make_collector(
         frames_per_batch=frames_per_batch,
         total_frames=whole(total_frames),
         init_random_frames=whole(init_random_frames),
-        device="cpu",
+        device=torch_device(cfg),
         auto_register_policy_transforms=False,  # the actor is a plain MLP: no InitTracker needed
     )
 
@@ -148,7 +167,7 @@ def make_multi_step(cfg: Config) -> MultiStepTransform | None:
 def make_replay_buffer(cfg: Config) -> TensorDictReplayBuffer:
     """Uniform replay over a ``LazyTensorStorage`` (no prefetch thread: determinism)."""
     return TensorDictReplayBuffer(
-        storage=LazyTensorStorage(int(cfg["replay_buffer"]["size"])),
+        storage=LazyTensorStorage(int(cfg["replay_buffer"]["size"]), device=torch_device(cfg)),
         batch_size=int(cfg["optim"]["batch_size"]),
     )
 
@@ -256,7 +275,7 @@ def make_sac_agent(cfg: Config, train_env: EnvBase) -> tuple[nn.ModuleList, Prob
         MLP(in_features=obs_dim, out_features=2 * action_dim, num_cells=hidden, activation_class=act),
         TanhBoundedNormalParams(float(net_cfg["log_std_min"]), float(net_cfg["log_std_max"])),
     )
-    low, high = action_bounds(cfg, action_spec)
+    low, high = (b.to(torch_device(cfg)) for b in action_bounds(cfg, action_spec))
     actor = ProbabilisticActor(
         module=TensorDictModule(actor_net, in_keys=["observation"], out_keys=["loc", "scale"]),
         in_keys=["loc", "scale"],
@@ -279,7 +298,8 @@ def make_sac_agent(cfg: Config, train_env: EnvBase) -> tuple[nn.ModuleList, Prob
         in_norm = BatchRenorm1d(obs_dim + action_dim, **batch_renorm_kwargs(net_cfg))
         qvalue_net = InputNorm(in_norm, qvalue_net)
     qvalue = ValueOperator(module=qvalue_net, in_keys=["observation", "action"])
-    return nn.ModuleList([actor, qvalue]), actor
+    model = nn.ModuleList([actor, qvalue]).to(torch_device(cfg))
+    return model, actor
 
 
 # ====================================================================
@@ -356,4 +376,5 @@ __all__ = [
     "make_sac_agent",
     "max_episode_steps",
     "target_entropy",
+    "torch_device",
 ]

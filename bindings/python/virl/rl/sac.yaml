@@ -5,6 +5,8 @@ base:
   preset: null               # set to the preset's name when a config is loaded
   seed: 0
   threads: 1                 # torch.set_num_threads
+  device: cpu                # torch device of the networks, replay buffer and updates (cuda, cuda:1, mps);
+                             # the simulator and a learned reward run in Rust on the CPU
   env:
     id: VIRL-SweepToGoal-1debris
     embodiment: gripper

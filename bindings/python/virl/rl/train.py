@@ -46,6 +46,7 @@ from virl.rl.factories import (
     make_replay_buffer,
     make_sac_agent,
     max_episode_steps,
+    torch_device,
 )
 from virl.rl.metrics import MetricsLogger, Progress, save_plot
 
@@ -134,7 +135,7 @@ def _train(cfg: Config, out: Path, resume: bool, show_progress: bool, command: s
     if ckpt_path.exists():
         if not resume:
             raise InputError(f"{ckpt_path} exists: pass --resume to continue it or choose another --out")
-        ckpt = torch.load(ckpt_path, weights_only=False)
+        ckpt = torch.load(ckpt_path, weights_only=False, map_location=torch_device(cfg))
         assert ckpt is not None
         if not _same_run(ckpt["config"], cfg):
             print("warning: the config differs from the checkpoint's; using the new one", file=sys.stderr)

@@ -54,6 +54,8 @@ tasks:
 
 methods: [virl, xirl, tcn, lifs, graphirl, graphirl-any]
 
+# A budget may also set `device` (default cpu: SAC's torch device and, otherwise, the Rust
+# jobs' candle device: cuda, cuda:1, metal) and `gpus` (the GPU fraction each stage asks Ray for).
 budgets:
   smoke:                     # a few minutes for a tiny grid: the tests
     threads: 1
