@@ -2,7 +2,8 @@
 start, finish or failure; they schedule nothing else.
 
 - :class:`LocalExecutor`: a process pool (``spawn``) of ``jobs`` workers, each with its
-  thread counts set; a stage is submitted when its dependencies are done.
+  thread counts set and a fresh process per stage (a stage's memory goes back to the system
+  when it ends); a stage is submitted when its dependencies are done.
 - :class:`RayExecutor`: every stage a Ray task with its resource request (CPUs, GPU fraction),
   its dependencies passed as the results of their tasks so that Ray orders them; the same grid
   fills a cluster (``address``) or a local Ray instance. The output folder must be on a file
@@ -57,6 +58,15 @@ class LocalExecutor:
         self.jobs = max(1, jobs)
         self.threads = threads
 
+    def _pool(self, ctx: Any) -> cf.ProcessPoolExecutor:
+        return cf.ProcessPoolExecutor(
+            self.jobs,
+            mp_context=ctx,
+            initializer=_init_worker,
+            initargs=(self.threads,),
+            max_tasks_per_child=1,
+        )
+
     def run(self, root: Path, stages: Sequence[Stage], on_event: Callable[[Event], None]) -> Outcome:
         out = Outcome()
         by_id = {s.id: s for s in stages}
@@ -65,9 +75,7 @@ class LocalExecutor:
         bad: set[str] = set()
         running: dict[cf.Future[dict[str, Any]], tuple[Stage, float]] = {}
         ctx = multiprocessing.get_context("spawn")
-        pool = cf.ProcessPoolExecutor(
-            self.jobs, mp_context=ctx, initializer=_init_worker, initargs=(self.threads,)
-        )
+        pool = self._pool(ctx)
         try:
             while todo or running:
                 # Skip what can no longer run; submit what is ready, up to one stage per worker.
@@ -102,9 +110,7 @@ class LocalExecutor:
                         for other, (o, _t) in list(running.items()):
                             running.pop(other)
                             todo.insert(0, o)
-                        pool = cf.ProcessPoolExecutor(
-                            self.jobs, mp_context=ctx, initializer=_init_worker, initargs=(self.threads,)
-                        )
+                        pool = self._pool(ctx)
                         break
                     except Exception as e:
                         bad.add(s.id)
