@@ -10,7 +10,8 @@
 //! Options: `--preset small|paper|tiny` (small), `--frames N` inference batch (64), `--iters K`
 //! timed iterations after one warm-up, median reported (5), `--train-iters K` (default: `--iters`),
 //! `--batch-videos B` / `--frames-per-video T` (default: the preset's pretraining batch),
-//! `--no-train` / `--no-infer`, `--print-config` (print the preset's `VirlConfig` JSON and exit: the
+//! `--no-train` / `--no-infer`, `--plain` (also time inference through the training path's candle
+//! forward, the pre-engine implementation), `--print-config` (print the preset's `VirlConfig` JSON and exit: the
 //! model `benchmarks/encoder_speed_torch.py --config` builds).
 //!
 //! Threads: candle's CPU backend parallelises matrix products (gemm) and a few kernels (softmax,
@@ -66,6 +67,7 @@ struct Args {
     frames_per_video: Option<usize>,
     infer: bool,
     train: bool,
+    plain: bool,
     print_config: bool,
 }
 
@@ -79,6 +81,7 @@ fn parse_args() -> Result<Args, String> {
         frames_per_video: None,
         infer: true,
         train: true,
+        plain: false,
         print_config: false,
     };
     let mut it = std::env::args().skip(1);
@@ -103,6 +106,7 @@ fn parse_args() -> Result<Args, String> {
             "--frames-per-video" => a.frames_per_video = Some(number("--frames-per-video")?),
             "--no-infer" => a.infer = false,
             "--no-train" => a.train = false,
+            "--plain" => a.plain = true,
             "--print-config" => a.print_config = true,
             other => return Err(format!("unknown argument {other}")),
         }
@@ -192,13 +196,33 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             GraphBatch::new(&graphs, &dev)
         };
         let graphify_s = time(args.iters, || build(&mut graphify))?;
-        let batch = build(&mut graphify)?;
+        let graphs: Vec<FrameGraph> =
+            scenes.iter().map(|(f, b)| graphify.frame(f, size, size, b)).collect::<virl::Result<_>>()?;
+        // the reward path's model: detached parameters, folded BatchNorm, masked-window ResNet;
+        // without the node cache every node is computed, as torch does
+        let detached = {
+            let data = ckpt.varmap.data().lock().map_err(|_| "poisoned varmap")?;
+            data.iter().map(|(k, v)| Ok((k.clone(), v.as_tensor().detach().copy()?))).collect::<virl::Result<_>>()?
+        };
+        let frozen = VirlModel::new_frozen(&cfg, VarBuilder::from_tensors(detached, DType::F32, &dev))?;
+        let uncached = frozen.clone().without_node_cache();
         let embed_s = time(args.iters, || -> virl::Result<Tensor> {
-            let e = model.encoder().forward(&batch)?;
+            let e = uncached.embed_graphs(&graphs)?;
             e.sum_all()?.to_scalar::<f32>()?; // the values exist
             Ok(e)
         })?;
-        let resnet_s = time(args.iters, || -> virl::Result<Tensor> { model.encoder().node_features(&batch) })?;
+        // with the cache emptied before each call: only copies within the batch are reused
+        // (the goal's node, the same in every frame)
+        let dedup_s = time(args.iters, || -> virl::Result<Tensor> {
+            frozen.clear_node_cache();
+            let e = frozen.embed_graphs(&graphs)?;
+            e.sum_all()?.to_scalar::<f32>()?;
+            Ok(e)
+        })?;
+        let engine = frozen.encoder().resnet_inference()?;
+        let node_images: Vec<&[f32]> =
+            graphs.iter().flat_map(|g| g.node_images.chunks_exact(3 * size * size)).collect();
+        let resnet_s = time(args.iters, || engine.forward(&node_images, size, size))?;
         out["infer"] = serde_json::json!({
             "frames": n,
             "node_images": n * OBJECTS,
@@ -206,9 +230,22 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             "frames_per_s": round(n as f64 / embed_s, 1),
             "node_images_per_s": round((n * OBJECTS) as f64 / embed_s, 1),
             "resnet_s": round(resnet_s, 4),
+            "dedup_embed_s": round(dedup_s, 4),
+            "dedup_frames_per_s": round(n as f64 / dedup_s, 1),
             "graphify_s": round(graphify_s, 4),
             "graphify_frames_per_s": round(n as f64 / graphify_s, 1),
         });
+        if args.plain {
+            // the training path's forward (variables: every op records its inputs)
+            let batch = build(&mut graphify)?;
+            let plain_s = time(args.iters, || -> virl::Result<Tensor> {
+                let e = model.encoder().forward(&batch)?;
+                e.sum_all()?.to_scalar::<f32>()?;
+                Ok(e)
+            })?;
+            out["infer"]["plain_embed_s"] = round(plain_s, 4).into();
+            out["infer"]["plain_frames_per_s"] = round(n as f64 / plain_s, 1).into();
+        }
     }
 
     if args.train {

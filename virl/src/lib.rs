@@ -78,8 +78,8 @@ pub use methods::{
 };
 pub use nn::{
     interpolate_bilinear, Conv2d, FrozenBatchNorm2d, GraphTransformer, GraphTransformerConfig, InteractionNetwork,
-    InteractionNetworkConfig, ObjectDecoder, ObjectDecoderConfig, ResNet, ResNetConfig, TransformerConv,
-    TransformerConvConfig, UNetDecoder, UNetDecoderConfig,
+    InteractionNetworkConfig, ObjectDecoder, ObjectDecoderConfig, ResNet, ResNetConfig, ResNetInference,
+    TransformerConv, TransformerConvConfig, UNetDecoder, UNetDecoderConfig,
 };
 pub use objectives::{
     sample_tcn_pairs, AlignmentLoss, ClipSampler, LifsConfig, LifsLoss, LossTerms, Objective, ObjectiveConfig,

@@ -29,6 +29,16 @@ pub struct GraphBatch {
 impl GraphBatch {
     /// Stacks graphs that all share one frame size.
     pub fn new(graphs: &[FrameGraph], device: &Device) -> Result<Self> {
+        Self::build(graphs, device, true)
+    }
+
+    /// [`GraphBatch::new`] without the pixels: `node_images` and `targets` are empty
+    /// `(0, 3, h, w)` tensors (for an encoder that reads the node images from the graphs).
+    pub fn without_images(graphs: &[FrameGraph], device: &Device) -> Result<Self> {
+        Self::build(graphs, device, false)
+    }
+
+    fn build(graphs: &[FrameGraph], device: &Device, with_images: bool) -> Result<Self> {
         let first = graphs.first().ok_or_else(|| VirlError::input("a graph batch needs at least one graph"))?;
         let (h, w) = (first.height, first.width);
         if let Some(g) = graphs.iter().find(|g| (g.height, g.width) != (h, w)) {
@@ -56,8 +66,10 @@ impl GraphBatch {
             if g.node_images.len() != n * 3 * h * w || g.edge_attr.len() != n * n {
                 return Err(VirlError::input(format!("graph {gi} has inconsistent buffers")));
             }
-            images.extend_from_slice(&g.node_images);
-            targets.extend_from_slice(&g.target);
+            if with_images {
+                images.extend_from_slice(&g.node_images);
+                targets.extend_from_slice(&g.target);
+            }
             for i in 0..n {
                 node_index[gi * n_max + i] = row;
                 node_mask[gi * n_max + i] = 1.0;
@@ -67,12 +79,13 @@ impl GraphBatch {
                 }
             }
         }
+        let (rows, frames) = if with_images { (total, b) } else { (0, 0) };
         Ok(Self {
-            node_images: Tensor::from_vec(images, (total, 3, h, w), device)?,
+            node_images: Tensor::from_vec(images, (rows, 3, h, w), device)?,
             node_index: Tensor::from_vec(node_index, b * n_max, device)?,
             node_mask: Tensor::from_vec(node_mask, (b, n_max), device)?,
             edge_attr: Tensor::from_vec(edge_attr, (b, n_max, n_max, 1), device)?,
-            targets: Tensor::from_vec(targets, (b, 3, h, w), device)?.to_dtype(DType::F32)?,
+            targets: Tensor::from_vec(targets, (frames, 3, h, w), device)?.to_dtype(DType::F32)?,
             num_nodes,
         })
     }

@@ -279,6 +279,16 @@ impl MethodConfig {
         }
     }
 
+    /// The model for inference over parameters that will not change (`vb` over detached
+    /// tensors: [`crate::Checkpoint::frozen_model`]); VIRL's keeps its folded ResNet and a node
+    /// feature cache ([`VirlModel::new_frozen`]).
+    pub fn build_frozen(&self, vb: VarBuilder) -> Result<Box<dyn Model>> {
+        match self {
+            Self::Virl(c) => Ok(Box::new(VirlModel::new_frozen(c, vb)?)),
+            _ => self.build(vb),
+        }
+    }
+
     /// The model over `vb`'s parameters (`vb` from a [`crate::Checkpoint`]'s varmap).
     pub fn build(&self, vb: VarBuilder) -> Result<Box<dyn Model>> {
         Ok(match self {

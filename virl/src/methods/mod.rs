@@ -6,6 +6,7 @@ mod graphirl;
 mod lifs;
 mod method_config;
 mod model;
+mod node_feature_cache;
 mod virl;
 mod virl_encoder;
 
@@ -14,5 +15,6 @@ pub use graphirl::{GraphIrlConfig, GraphIrlModel};
 pub use lifs::{LifsMethodConfig, LifsModel};
 pub use method_config::{MethodConfig, MethodName, Preset};
 pub use model::{Encoded, FrameRef, Model};
+pub use node_feature_cache::NodeFeatureCache;
 pub use virl::{VirlConfig, VirlModel};
 pub use virl_encoder::VirlEncoder;

@@ -19,14 +19,16 @@
 //! `small` keeps torchvision's ResNet layout with narrow widths so that pretraining fits a
 //! 2-core CPU; `tiny` is for tests.
 
+use std::sync::{Arc, Mutex};
+
 use candle_core::{Device, Tensor};
 use candle_nn::VarBuilder;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, VirlError};
 use crate::featurize::{FrameGraph, GraphBatch, MissedDetections};
-use crate::methods::{Encoded, FrameRef, MethodConfig, Model, Preset, VirlEncoder};
-use crate::nn::{GraphTransformerConfig, ObjectDecoder, ObjectDecoderConfig, ResNetConfig};
+use crate::methods::{Encoded, FrameRef, MethodConfig, Model, NodeFeatureCache, Preset, VirlEncoder};
+use crate::nn::{GraphTransformerConfig, ObjectDecoder, ObjectDecoderConfig, ResNetConfig, ResNetInference};
 use crate::objectives::{AlignmentLoss, ClipSampler, ObjectiveConfig, SamplerKind, TccConfig};
 
 /// The architecture of a VIRL model and its pretraining objective.
@@ -118,6 +120,14 @@ impl VirlConfig {
 }
 
 /// The VIRL network: encoder (`encoder.*`) and decoder (`decoder.*`).
+///
+/// [`Model::embed`] never records autograd state: on the CPU it runs the ResNet through
+/// [`ResNetInference`] (BatchNorm folded, only the windows of the feature maps that a node's
+/// box reaches) and detaches the graph transformer's output. A model built with
+/// [`VirlModel::new_frozen`] (the reward path: parameters that no longer change) builds that
+/// engine once and reuses the features of node images it saw in the last two calls
+/// ([`NodeFeatureCache`]); a trainable model builds the engine from the current parameters at
+/// every call.
 #[derive(Debug, Clone)]
 pub struct VirlModel {
     config: MethodConfig,
@@ -125,6 +135,15 @@ pub struct VirlModel {
     decoder: ObjectDecoder,
     image_size_px: usize,
     device: Device,
+    frozen: Option<Arc<Frozen>>,
+}
+
+/// What a frozen model keeps between calls.
+#[derive(Debug)]
+struct Frozen {
+    resnet: ResNetInference,
+    cache: Mutex<NodeFeatureCache>,
+    use_cache: bool,
 }
 
 impl VirlModel {
@@ -137,7 +156,59 @@ impl VirlModel {
             decoder: ObjectDecoder::new(&cfg.decoder, cfg.graph.embedding_dim, vb.pp("decoder"))?,
             image_size_px: cfg.image_size_px,
             device: vb.device().clone(),
+            frozen: None,
         })
+    }
+
+    /// [`VirlModel::new`] for inference over parameters that will not change (`vb` over
+    /// detached tensors, e.g. [`crate::Checkpoint::frozen_model`]): the ResNet's inference
+    /// engine is built once and node features are cached by exact node image.
+    pub fn new_frozen(cfg: &VirlConfig, vb: VarBuilder) -> Result<Self> {
+        let mut model = Self::new(cfg, vb)?;
+        if model.device.is_cpu() {
+            let resnet = model.encoder.resnet_inference()?;
+            let cache = Mutex::new(NodeFeatureCache::default());
+            model.frozen = Some(Arc::new(Frozen { resnet, cache, use_cache: true }));
+        }
+        Ok(model)
+    }
+
+    /// A frozen model that computes every node (no cache, no reuse within a call): what a
+    /// benchmark against a plain forward pass measures. No-op for other models.
+    pub fn without_node_cache(mut self) -> Self {
+        if let Some(f) = self.frozen.take() {
+            let Frozen { resnet, cache, .. } = Arc::try_unwrap(f).unwrap_or_else(|f| Frozen {
+                resnet: ResNetInference::clone_of(&f.resnet),
+                cache: Mutex::new(NodeFeatureCache::default()),
+                use_cache: false,
+            });
+            self.frozen = Some(Arc::new(Frozen { resnet, cache, use_cache: false }));
+        }
+        self
+    }
+
+    /// Forgets the cached node features of a frozen model.
+    pub fn clear_node_cache(&self) {
+        if let Some(f) = &self.frozen {
+            *f.cache.lock().unwrap_or_else(|e| e.into_inner()) = NodeFeatureCache::default();
+        }
+    }
+
+    /// [`Model::embed`] of frames already graphified: `(b, embedding_dim)`, no autograd state.
+    pub fn embed_graphs(&self, graphs: &[FrameGraph]) -> Result<Tensor> {
+        if !self.device.is_cpu() {
+            return Ok(self.encoder.forward(&GraphBatch::new(graphs, &self.device)?)?.detach());
+        }
+        let batch = GraphBatch::without_images(graphs, &self.device)?;
+        let feats = self.node_features_inference(graphs)?;
+        let total = feats.len() / self.encoder.feature_dim();
+        let feats = Tensor::from_vec(feats, (total, self.encoder.feature_dim()), &self.device)?;
+        Ok(self.encoder.forward_from_node_features(&feats, &batch)?.detach())
+    }
+
+    /// Node-feature cache hits and misses of a frozen model (`None` otherwise).
+    pub fn cache_stats(&self) -> Option<(u64, u64)> {
+        self.frozen.as_ref().map(|f| f.cache.lock().unwrap_or_else(|e| e.into_inner()).stats())
     }
 
     /// The encoder alone.
@@ -145,13 +216,49 @@ impl VirlModel {
         &self.encoder
     }
 
-    fn graphs(&self, frames: &[FrameRef<'_>], missed: &mut MissedDetections) -> Result<GraphBatch> {
+    fn frame_graphs(&self, frames: &[FrameRef<'_>], missed: &mut MissedDetections) -> Result<Vec<FrameGraph>> {
         let s = self.image_size_px;
-        let graphs = frames
-            .iter()
-            .map(|f| FrameGraph::new(f.rgb_hw3, s, s, f.boxes, &missed.draw(f.boxes.len())))
-            .collect::<Result<Vec<_>>>()?;
-        GraphBatch::new(&graphs, &self.device)
+        frames.iter().map(|f| FrameGraph::new(f.rgb_hw3, s, s, f.boxes, &missed.draw(f.boxes.len()))).collect()
+    }
+
+    fn graphs(&self, frames: &[FrameRef<'_>], missed: &mut MissedDetections) -> Result<GraphBatch> {
+        GraphBatch::new(&self.frame_graphs(frames, missed)?, &self.device)
+    }
+
+    /// ResNet features `(total, f)` of the graphs' nodes by the inference engine, through the
+    /// cache when the model is frozen.
+    fn node_features_inference(&self, graphs: &[FrameGraph]) -> Result<Vec<f32>> {
+        let s = self.image_size_px;
+        let images: Vec<&[f32]> = graphs.iter().flat_map(|g| g.node_images.chunks_exact(3 * s * s)).collect();
+        let Some(frozen) = &self.frozen else {
+            return self.encoder.resnet_inference()?.forward(&images, s, s);
+        };
+        if !frozen.use_cache {
+            return frozen.resnet.forward(&images, s, s);
+        }
+        let mut cache = frozen.cache.lock().unwrap_or_else(|e| e.into_inner());
+        let lookup = cache.lookup(&images, s, s);
+        let todo: Vec<usize> =
+            (0..images.len()).filter(|&i| lookup.found[i].is_none() && lookup.same_as[i].is_none()).collect();
+        let todo_images: Vec<&[f32]> = todo.iter().map(|&i| images[i]).collect();
+        let computed = if todo.is_empty() { Vec::new() } else { frozen.resnet.forward(&todo_images, s, s)? };
+        let f = frozen.resnet.feature_dim();
+        let mut slot = vec![usize::MAX; images.len()];
+        for (k, &i) in todo.iter().enumerate() {
+            slot[i] = k;
+        }
+        let mut feats = Vec::with_capacity(images.len() * f);
+        for i in 0..images.len() {
+            match (&lookup.found[i], lookup.same_as[i]) {
+                (Some(v), _) => feats.extend_from_slice(v),
+                (None, Some(j)) => feats.extend_from_slice(&computed[slot[j] * f..(slot[j] + 1) * f]),
+                (None, None) => feats.extend_from_slice(&computed[slot[i] * f..(slot[i] + 1) * f]),
+            }
+        }
+        let stored: Vec<(usize, Vec<f32>)> =
+            todo.iter().enumerate().map(|(k, &i)| (i, computed[k * f..(k + 1) * f].to_vec())).collect();
+        cache.store(lookup, stored);
+        Ok(feats)
     }
 }
 
@@ -161,7 +268,7 @@ impl Model for VirlModel {
     }
 
     fn embed(&self, frames: &[FrameRef<'_>], missed: &mut MissedDetections) -> Result<Tensor> {
-        self.encoder.forward(&self.graphs(frames, missed)?)
+        self.embed_graphs(&self.frame_graphs(frames, missed)?)
     }
 
     fn encode(&self, frames: &[FrameRef<'_>], missed: &mut MissedDetections) -> Result<Encoded> {

@@ -11,6 +11,7 @@ use crate::featurize::GraphBatch;
 use crate::methods::VirlConfig;
 use crate::nn::GraphTransformer;
 use crate::nn::ResNet;
+use crate::nn::ResNetInference;
 
 /// The visual graph encoder; parameters under `resnet.*` (torchvision names) and `graph.*`.
 #[derive(Debug, Clone)]
@@ -43,10 +44,26 @@ impl VirlEncoder {
                 self.image_size_px
             )));
         }
-        // (total, f), one zero row appended for padding slots
+        // (total, f)
         let feats = self.resnet.forward(&batch.node_images)?;
+        self.pad_node_features(&feats, batch)
+    }
+
+    /// Length of a node's ResNet feature vector.
+    pub fn feature_dim(&self) -> usize {
+        self.feature_dim
+    }
+
+    /// The ResNet's inference engine over the parameters' current values (BatchNorm folded,
+    /// masked-window convolutions; CPU).
+    pub fn resnet_inference(&self) -> Result<ResNetInference> {
+        ResNetInference::new(&self.resnet)
+    }
+
+    /// Real nodes' features `(total, f)` padded to `(b, n_max, f)` (one zero row for padding slots).
+    fn pad_node_features(&self, feats: &Tensor, batch: &GraphBatch) -> Result<Tensor> {
         let zero = Tensor::zeros((1, self.feature_dim), DType::F32, feats.device())?;
-        let feats = Tensor::cat(&[&feats, &zero], 0)?;
+        let feats = Tensor::cat(&[feats, &zero], 0)?;
         let (b, n) = (batch.len(), batch.n_max());
         Ok(feats.index_select(&batch.node_index, 0)?.reshape((b, n, self.feature_dim))?)
     }
@@ -54,6 +71,13 @@ impl VirlEncoder {
     /// One embedding per graph: `(b, embedding_dim)`.
     pub fn forward(&self, batch: &GraphBatch) -> Result<Tensor> {
         let x = self.node_features(batch)?;
+        self.graph.forward(&x, &batch.edge_attr, &batch.node_mask)
+    }
+
+    /// [`VirlEncoder::forward`] from the real nodes' ResNet features `(total, feature_dim)`
+    /// (node order of `batch`, whose `node_images` are not read).
+    pub fn forward_from_node_features(&self, feats: &Tensor, batch: &GraphBatch) -> Result<Tensor> {
+        let x = self.pad_node_features(feats, batch)?;
         self.graph.forward(&x, &batch.edge_attr, &batch.node_mask)
     }
 }

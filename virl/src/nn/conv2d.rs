@@ -58,6 +58,16 @@ impl Conv2d {
     pub fn weight(&self) -> &Tensor {
         &self.weight
     }
+
+    /// The bias `(o,)`, when there is one.
+    pub fn bias(&self) -> Option<&Tensor> {
+        self.bias.as_ref()
+    }
+
+    /// Stride and zero padding.
+    pub fn stride_padding(&self) -> (usize, usize) {
+        (self.stride, self.padding)
+    }
 }
 
 /// Geometry of one convolution's im2col.

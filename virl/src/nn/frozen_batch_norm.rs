@@ -41,11 +41,20 @@ impl FrozenBatchNorm2d {
     }
 }
 
+impl FrozenBatchNorm2d {
+    /// The per-channel `(scale, shift)` with `y = x * scale + shift`, both `(c,)`: what the
+    /// inference engine folds into the preceding convolution.
+    pub fn scale_shift(&self) -> candle_core::Result<(Tensor, Tensor)> {
+        let scale = (&self.weight / (&self.running_var + self.eps)?.sqrt()?)?;
+        let shift = (&self.bias - (&self.running_mean * &scale)?)?;
+        Ok((scale, shift))
+    }
+}
+
 impl Module for FrozenBatchNorm2d {
     fn forward(&self, xs: &Tensor) -> candle_core::Result<Tensor> {
         // (c,): fold the statistics into one scale and shift per channel.
-        let scale = (&self.weight / (&self.running_var + self.eps)?.sqrt()?)?;
-        let shift = (&self.bias - (&self.running_mean * &scale)?)?;
+        let (scale, shift) = self.scale_shift()?;
         let c = scale.dim(0)?;
         // (n, c, h, w)
         xs.broadcast_mul(&scale.reshape((1, c, 1, 1))?)?.broadcast_add(&shift.reshape((1, c, 1, 1))?)

@@ -11,6 +11,7 @@ mod interaction_network;
 mod interpolate_bilinear;
 mod object_decoder;
 mod resnet;
+mod resnet_inference;
 mod transformer_conv;
 mod unet_decoder;
 
@@ -21,5 +22,6 @@ pub use interaction_network::{InteractionNetwork, InteractionNetworkConfig};
 pub use interpolate_bilinear::interpolate_bilinear;
 pub use object_decoder::{ObjectDecoder, ObjectDecoderConfig};
 pub use resnet::{ResNet, ResNetConfig};
+pub use resnet_inference::ResNetInference;
 pub use transformer_conv::{TransformerConv, TransformerConvConfig};
 pub use unet_decoder::{UNetDecoder, UNetDecoderConfig};

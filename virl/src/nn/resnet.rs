@@ -94,12 +94,12 @@ fn conv(c_in: usize, c_out: usize, k: usize, stride: usize, vb: VarBuilder) -> R
 /// torchvision's `BasicBlock`: two 3x3 convolutions and a residual, with an optional
 /// 1x1 strided `downsample` (keys `downsample.0`, `downsample.1`).
 #[derive(Debug, Clone)]
-struct BasicBlock {
-    conv1: Conv2d,
-    bn1: FrozenBatchNorm2d,
-    conv2: Conv2d,
-    bn2: FrozenBatchNorm2d,
-    downsample: Option<(Conv2d, FrozenBatchNorm2d)>,
+pub(crate) struct BasicBlock {
+    pub(crate) conv1: Conv2d,
+    pub(crate) bn1: FrozenBatchNorm2d,
+    pub(crate) conv2: Conv2d,
+    pub(crate) bn2: FrozenBatchNorm2d,
+    pub(crate) downsample: Option<(Conv2d, FrozenBatchNorm2d)>,
 }
 
 impl BasicBlock {
@@ -248,10 +248,10 @@ fn max_pool_by_views(xs: &Tensor) -> candle_core::Result<Tensor> {
 /// `(n, feature_dim)`: global-average-pooled features, or `fc` logits when configured.
 #[derive(Debug, Clone)]
 pub struct ResNet {
-    conv1: Conv2d,
-    bn1: FrozenBatchNorm2d,
-    layers: Vec<Vec<BasicBlock>>,
-    fc: Option<Linear>,
+    pub(crate) conv1: Conv2d,
+    pub(crate) bn1: FrozenBatchNorm2d,
+    pub(crate) layers: Vec<Vec<BasicBlock>>,
+    pub(crate) fc: Option<Linear>,
 }
 
 impl ResNet {

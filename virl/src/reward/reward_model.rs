@@ -97,7 +97,7 @@ impl RewardModel {
                 reward.goal.len()
             )));
         }
-        let model = checkpoint.model()?;
+        let model = checkpoint.frozen_model()?;
         Ok(Self {
             checkpoint,
             model,

@@ -106,6 +106,20 @@ impl Checkpoint {
         self.config.build(VarBuilder::from_varmap(&self.varmap, DType::F32, &device))
     }
 
+    /// The model for inference: over a copy of the parameters' current values, detached, so
+    /// that no operation records autograd state (a model of [`Checkpoint::model`] takes its
+    /// parameters as variables, and every op on them keeps its inputs alive). Build it after
+    /// training; later changes to the parameters do not reach it.
+    pub fn frozen_model(&self) -> Result<Box<dyn Model>> {
+        let device = self.device()?;
+        let tensors = self
+            .tensors()?
+            .into_iter()
+            .map(|(k, t)| Ok((k, t.detach().copy()?)))
+            .collect::<Result<HashMap<String, Tensor>>>()?;
+        self.config.build_frozen(VarBuilder::from_tensors(tensors, DType::F32, &device))
+    }
+
     /// The method of this checkpoint.
     pub fn method(&self) -> MethodName {
         self.config.name()
