@@ -11,7 +11,8 @@
 //! timed iterations after one warm-up, median reported (5), `--train-iters K` (default: `--iters`),
 //! `--batch-videos B` / `--frames-per-video T` (default: the preset's pretraining batch),
 //! `--no-train` / `--no-infer`, `--plain` (also time inference through the training path's candle
-//! forward, the pre-engine implementation), `--print-config` (print the preset's `VirlConfig` JSON and exit: the
+//! forward, the pre-engine implementation), `--device cpu|cuda|metal` (cpu; cuda and metal need
+//! `--features cuda` / `metal`), `--print-config` (print the preset's `VirlConfig` JSON and exit: the
 //! model `benchmarks/encoder_speed_torch.py --config` builds).
 //!
 //! Threads: candle's CPU backend parallelises matrix products (gemm) and a few kernels (softmax,
@@ -22,7 +23,7 @@
 
 use std::time::Instant;
 
-use candle_core::{DType, Device, Tensor};
+use candle_core::{DType, Tensor};
 use candle_nn::VarBuilder;
 
 use virl::{
@@ -68,6 +69,7 @@ struct Args {
     infer: bool,
     train: bool,
     plain: bool,
+    device: String,
     print_config: bool,
 }
 
@@ -82,6 +84,7 @@ fn parse_args() -> Result<Args, String> {
         infer: true,
         train: true,
         plain: false,
+        device: "cpu".into(),
         print_config: false,
     };
     let mut it = std::env::args().skip(1);
@@ -107,6 +110,7 @@ fn parse_args() -> Result<Args, String> {
             "--no-infer" => a.infer = false,
             "--no-train" => a.train = false,
             "--plain" => a.plain = true,
+            "--device" => a.device = value("--device")?,
             "--print-config" => a.print_config = true,
             other => return Err(format!("unknown argument {other}")),
         }
@@ -154,7 +158,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         println!("{}", serde_json::json!({ "config": cfg, "schedule": schedule }));
         return Ok(());
     }
-    let dev = Device::Cpu;
+    let dev = virl::device(&args.device)?;
     let size = cfg.image_size_px;
     let ckpt = Checkpoint::init_seeded(&MethodConfig::Virl(cfg.clone()), &dev, 0)?;
     let model = VirlModel::new(&cfg, VarBuilder::from_varmap(&ckpt.varmap, DType::F32, &dev))?;
@@ -175,6 +179,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 
     let mut out = serde_json::json!({
         "impl": "candle",
+        "device": args.device,
         "preset": args.preset,
         "image_size_px": size,
         "objects": OBJECTS,

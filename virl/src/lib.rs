@@ -53,6 +53,7 @@
 mod atomic_write;
 pub mod data;
 pub mod detection;
+mod device;
 mod error;
 pub mod evaluation;
 pub mod featurize;
@@ -69,6 +70,7 @@ pub use detection::{
     ColourPair, Connectivity, DetectionFailure, FrameStatus, PixelDetector, PixelDetectorConfig, Rgb, TrackedBoxes,
     TrackingDetector, TrackingStats,
 };
+pub use device::{default_device_name, device};
 pub use error::{Result, VirlError};
 pub use evaluation::stats;
 pub use featurize::{frame_tensor, BoxGraph, FrameGraph, GraphBatch, Graphify, MissedDetections};

@@ -84,6 +84,9 @@ pub struct EvalRewardSpec {
     /// Seed of rollouts, layouts and missed detections.
     #[serde(default)]
     pub seed: u64,
+    /// Device of the encoder: `cpu` (default), `cuda`, `cuda:N`, `metal` ([`crate::device`]).
+    #[serde(default = "crate::default_device_name")]
+    pub device: String,
 }
 
 fn standard() -> Variant {
@@ -200,13 +203,15 @@ fn video_measures(model: &mut RewardModel, spec: &EvalRewardSpec) -> Result<Opti
 /// Runs the evaluation of `spec`.
 pub fn eval_reward(spec: &EvalRewardSpec) -> Result<Value> {
     let t0 = Instant::now();
-    let mut model = RewardModel::open(&spec.encoder)?;
+    let device = crate::device(&spec.device)?;
+    let mut model = RewardModel::open_on(&spec.encoder, &device)?;
     model.set_missed_detection(spec.missed_detection_p, spec.seed)?;
     let mut out = json!({
         "encoder": spec.encoder,
         "method": model.method(),
         "data": spec.data.as_ref().map(|d| d.display().to_string()),
         "missed_detection_p": spec.missed_detection_p,
+        "device": spec.device,
         "applicable": true,
     });
     let result = (|| -> Result<()> {
@@ -224,7 +229,7 @@ pub fn eval_reward(spec: &EvalRewardSpec) -> Result<Value> {
                 out["expert_rollouts"] = rollout_correlations(&mut model, &cfg, e.expert_rollouts, spec.seed, true)?;
             }
             if e.partial_progress_layouts > 0 {
-                let mut reward = EnvReward::new(RewardModel::open(&spec.encoder)?);
+                let mut reward = EnvReward::new(RewardModel::open_on(&spec.encoder, &device)?);
                 reward.set_missed_detection(spec.missed_detection_p, spec.seed)?;
                 let p = partial_progress(&mut reward, &cfg, e.partial_progress_layouts, spec.seed)?;
                 out["partial_progress"] = serde_json::to_value(p).map_err(|e| VirlError::input(e.to_string()))?;

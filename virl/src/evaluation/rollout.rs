@@ -47,13 +47,16 @@ pub struct RolloutSpec {
     /// Missed-detection probability per object (paper A.5).
     #[serde(default)]
     pub missed_detection_p: f64,
+    /// Device of the encoder: `cpu` (default), `cuda`, `cuda:N`, `metal` ([`crate::device`]).
+    #[serde(default = "crate::default_device_name")]
+    pub device: String,
 }
 
 /// Runs the episodes of `spec`.
 pub fn rollout(spec: &RolloutSpec) -> Result<Value> {
     let env_err = |e: virl_envs::EnvError| VirlError::input(e.to_string());
     let encoder = spec.encoder.clone().unwrap_or_else(|| format!("builtin:{}", spec.embodiment.name()));
-    let mut model = RewardModel::open(&encoder)?;
+    let mut model = RewardModel::open_on(&encoder, &crate::device(&spec.device)?)?;
     model.set_missed_detection(spec.missed_detection_p, spec.seed)?;
     let method = model.method();
     let mut reward = EnvReward::new(model);
@@ -100,6 +103,7 @@ pub fn rollout(spec: &RolloutSpec) -> Result<Value> {
         "method": method,
         "env": format!("{} {} debris ({})", spec.embodiment.name(), spec.debris, spec.variant.name()),
         "policy": spec.policy,
+        "device": spec.device,
         "episodes": spec.episodes,
         "mean_learned_return": mean("learned_return"),
         "mean_env_return": mean("env_return"),

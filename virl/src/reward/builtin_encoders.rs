@@ -38,9 +38,14 @@ builtin!("gripper", "shortstick", "mediumstick", "longstick");
 
 /// Loads a built-in encoder by name (ignoring case, `-` and `_`: `short-stick` works).
 pub fn load(name: &str) -> Result<RewardModel> {
+    load_on(name, &candle_core::Device::Cpu)
+}
+
+/// [`load`] with the parameters on `device`.
+pub fn load_on(name: &str, device: &candle_core::Device) -> Result<RewardModel> {
     let key = crate::name_key(name);
     let (encoder, reward) = files(&key).ok_or_else(|| {
         VirlError::Encoder(format!("unknown built-in encoder {name:?} (known: {})", NAMES.join(", ")))
     })?;
-    RewardModel::from_bytes(encoder, reward, Path::new(&format!("builtin:{key}")))
+    RewardModel::from_bytes_on(encoder, reward, Path::new(&format!("builtin:{key}")), device)
 }

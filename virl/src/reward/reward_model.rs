@@ -15,6 +15,7 @@
 
 use std::path::Path;
 
+use candle_core::Device;
 use serde::{Deserialize, Serialize};
 
 use crate::atomic_write::write_atomic;
@@ -110,6 +111,11 @@ impl RewardModel {
 
     /// Loads `dir/encoder.safetensors` and `dir/reward.json`.
     pub fn load(dir: impl AsRef<Path>) -> Result<Self> {
+        Self::load_on(dir, &Device::Cpu)
+    }
+
+    /// [`RewardModel::load`] with the parameters on `device`.
+    pub fn load_on(dir: impl AsRef<Path>, device: &Device) -> Result<Self> {
         let dir = dir.as_ref();
         if !dir.is_dir() {
             return Err(VirlError::Encoder(format!(
@@ -123,12 +129,17 @@ impl RewardModel {
             let path = dir.join(name);
             std::fs::read(&path).map_err(|source| VirlError::Io { path, source })
         };
-        Self::from_bytes(&read(Self::ENCODER_FILE)?, &read(Self::REWARD_FILE)?, dir)
+        Self::from_bytes_on(&read(Self::ENCODER_FILE)?, &read(Self::REWARD_FILE)?, dir, device)
     }
 
     /// [`RewardModel::load`] from the two files' bytes; `origin` (the folder) names them in errors.
     pub fn from_bytes(encoder: &[u8], reward_json: &[u8], origin: &Path) -> Result<Self> {
-        let checkpoint = Checkpoint::from_bytes(encoder, &origin.join(Self::ENCODER_FILE), &candle_core::Device::Cpu)?;
+        Self::from_bytes_on(encoder, reward_json, origin, &Device::Cpu)
+    }
+
+    /// [`RewardModel::from_bytes`] with the parameters on `device`.
+    pub fn from_bytes_on(encoder: &[u8], reward_json: &[u8], origin: &Path, device: &Device) -> Result<Self> {
+        let checkpoint = Checkpoint::from_bytes(encoder, &origin.join(Self::ENCODER_FILE), device)?;
         let path = origin.join(Self::REWARD_FILE);
         let file: RewardFile = serde_json::from_slice(reward_json)
             .map_err(|e| VirlError::Encoder(format!("{}: not a reward file of this version ({e})", path.display())))?;
@@ -185,14 +196,19 @@ impl RewardModel {
 
     /// Opens an encoder by name: `builtin:NAME` (see [`crate::builtin_encoders`]) or a folder.
     pub fn open(spec: &str) -> Result<Self> {
+        Self::open_on(spec, &Device::Cpu)
+    }
+
+    /// [`RewardModel::open`] with the parameters on `device` (see [`crate::device`]).
+    pub fn open_on(spec: &str, device: &Device) -> Result<Self> {
         match spec.strip_prefix("builtin:") {
             #[cfg(feature = "builtin-encoders")]
-            Some(name) => crate::builtin_encoders::load(name),
+            Some(name) => crate::builtin_encoders::load_on(name, device),
             #[cfg(not(feature = "builtin-encoders"))]
             Some(name) => Err(VirlError::input(format!(
                 "builtin:{name}: this build of virl has no built-in encoders (feature `builtin-encoders`)"
             ))),
-            None => Self::load(spec),
+            None => Self::load_on(spec, device),
         }
     }
 

@@ -63,6 +63,9 @@ pub struct PretrainSpec {
     /// torchvision ResNet weights (safetensors state_dict) to start a ResNet from.
     #[serde(default)]
     pub init_resnet: Option<PathBuf>,
+    /// Device to train on: `cpu` (default), `cuda`, `cuda:N`, `metal` ([`crate::device`]).
+    #[serde(default = "crate::default_device_name")]
+    pub device: String,
 }
 
 fn hundred() -> usize {
@@ -98,6 +101,7 @@ impl PretrainSpec {
             valid_videos: four(),
             reward_form: RewardForm::Squared,
             init_resnet: None,
+            device: crate::default_device_name(),
         }
     }
 
@@ -203,7 +207,9 @@ pub fn pretrain(
     ));
     let data = std::fs::canonicalize(&spec.data).unwrap_or(spec.data.clone());
     let tag = format!("{}|{}|{:?}", data.display(), embodiments.join(","), spec.debris);
-    let mut trainer = Pretrainer::start(&spec.out, &config, &schedule, spec.seed, &tag, spec.init_resnet.as_deref())?;
+    let device = crate::device(&spec.device)?;
+    let init = spec.init_resnet.as_deref();
+    let mut trainer = Pretrainer::start_on(&device, &spec.out, &config, &schedule, spec.seed, &tag, init)?;
     let resumed_at = trainer.step();
     let opts = PretrainOptions {
         eval_every: spec.eval_every,

@@ -139,10 +139,24 @@ impl Pretrainer {
         data_tag: &str,
         init: Option<&Path>,
     ) -> Result<Self> {
+        Self::start_on(&Device::Cpu, out, config, schedule, seed, data_tag, init)
+    }
+
+    /// [`Pretrainer::start`] with the parameters on `device` (the initial values are drawn on
+    /// the CPU's PCG either way, so a seed gives the same model on every device).
+    pub fn start_on(
+        device: &Device,
+        out: &Path,
+        config: &MethodConfig,
+        schedule: &TrainSchedule,
+        seed: u64,
+        data_tag: &str,
+        init: Option<&Path>,
+    ) -> Result<Self> {
         config.validate()?;
         schedule.validate()?;
         std::fs::create_dir_all(out).map_err(io(out))?;
-        let device = Device::Cpu;
+        let device = device.clone();
         let checkpoint = Checkpoint::init_seeded(config, &device, seed)?;
         let opt = Adam::new(&checkpoint.varmap, AdamParams::new(schedule.learning_rate, schedule.weight_decay))?;
         let model = checkpoint.model()?;

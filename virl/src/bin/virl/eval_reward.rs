@@ -60,6 +60,9 @@ pub struct EvalArgs {
     /// Print only the JSON object (the default output is the same object; kept for scripts).
     #[arg(long)]
     json: bool,
+    /// Device: cpu, cuda, cuda:N, metal (cuda and metal need virl built with that cargo feature).
+    #[arg(long, default_value = "cpu")]
+    device: String,
 }
 
 pub fn run(args: &EvalArgs) -> Result<String> {
@@ -95,6 +98,7 @@ pub fn run(args: &EvalArgs) -> Result<String> {
         env,
         missed_detection_p: args.missed_detection_p,
         seed: args.seed,
+        device: args.device.clone(),
     };
     Ok(eval_reward(&spec)?.to_string())
 }

@@ -57,6 +57,9 @@ pub struct PretrainArgs {
     /// Output folder (encoder.safetensors, reward.json, train_log.csv, train_state.safetensors).
     #[arg(long)]
     out: PathBuf,
+    /// Device: cpu, cuda, cuda:N, metal (cuda and metal need virl built with that cargo feature).
+    #[arg(long, default_value = "cpu")]
+    device: String,
 }
 
 pub fn run(args: &PretrainArgs) -> Result<String> {
@@ -80,6 +83,7 @@ pub fn run(args: &PretrainArgs) -> Result<String> {
         valid_videos: args.valid_videos,
         reward_form: args.reward_form,
         init_resnet: args.init_resnet.clone(),
+        device: args.device.clone(),
         ..PretrainSpec::new(&args.data, &args.out, args.method, args.preset)
     };
     let bar = crate::bar(0, "steps")?;

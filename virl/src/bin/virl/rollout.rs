@@ -32,6 +32,9 @@ pub struct RolloutArgs {
     /// Missed-detection injection probability per object (paper A.5).
     #[arg(long, default_value_t = 0.0)]
     missed_detection_p: f64,
+    /// Device: cpu, cuda, cuda:N, metal (cuda and metal need virl built with that cargo feature).
+    #[arg(long, default_value = "cpu")]
+    device: String,
 }
 
 pub fn run(args: &RolloutArgs) -> Result<String> {
@@ -44,6 +47,7 @@ pub fn run(args: &RolloutArgs) -> Result<String> {
         episodes: args.episodes,
         seed: args.seed,
         missed_detection_p: args.missed_detection_p,
+        device: args.device.clone(),
     };
     Ok(rollout(&spec)?.to_string())
 }
