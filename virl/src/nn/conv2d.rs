@@ -14,10 +14,11 @@
 //! whose backward is two matrix products and cheap copies. Parameters are `weight`
 //! `(o, c, k, k)` and optional `bias`, as in candle-nn and torch.
 
-use candle_core::{CpuStorage, CustomOp1, DType, Layout, Module, Shape, Tensor};
+use candle_core::{CpuStorage, CustomOp2, CustomOp3, DType, Layout, Module, Shape, Tensor};
 use candle_nn::VarBuilder;
 
 use crate::error::Result;
+use crate::nn::resnet_inference::matmul;
 
 /// A square-kernel 2-D convolution with stride and zero padding.
 #[derive(Debug, Clone)]
@@ -130,26 +131,12 @@ fn f32_slice<'a>(storage: &'a CpuStorage, layout: &Layout, op: &str) -> candle_c
     Ok(&v[a..b])
 }
 
-/// `x (n, c, h, w)` -> `cols (k*k*c, n*oh*ow)` on the CPU; backward is [`Col2Im`].
-struct Im2Col(Im2ColGeom);
-
-/// The adjoint of [`Im2Col`]: scatter-adds columns back onto the input grid.
-struct Col2Im(Im2ColGeom);
-
-impl CustomOp1 for Im2Col {
-    fn name(&self) -> &'static str {
-        "virl-im2col"
-    }
-
-    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
-        let g = self.0;
-        let x = f32_slice(storage, layout, self.name())?;
-        if x.len() != g.n * g.c * g.h * g.w {
-            candle_core::bail!("im2col: input has {} values, expected {:?}", x.len(), g);
-        }
-        let mut cols = vec![0f32; g.cols_len()];
-        let s = g.s;
-        g.for_each_run(|c0, x0, len| {
+impl Im2ColGeom {
+    /// `x (n, c, h, w)` -> `cols (k*k*c, n*oh*ow)`, rows `(ky, kx, c)`, zeros for padding.
+    fn im2col(&self, x: &[f32]) -> Vec<f32> {
+        let mut cols = vec![0f32; self.cols_len()];
+        let s = self.s;
+        self.for_each_run(|c0, x0, len| {
             let dst = &mut cols[c0..c0 + len];
             if s == 1 {
                 dst.copy_from_slice(&x[x0..x0 + len]);
@@ -159,28 +146,14 @@ impl CustomOp1 for Im2Col {
                 }
             }
         });
-        Ok((CpuStorage::F32(cols), Shape::from((g.k * g.k * g.c, g.n * g.oh * g.ow))))
+        cols
     }
 
-    fn bwd(&self, _arg: &Tensor, _res: &Tensor, grad: &Tensor) -> candle_core::Result<Option<Tensor>> {
-        Ok(Some(grad.contiguous()?.apply_op1_no_bwd(&Col2Im(self.0))?))
-    }
-}
-
-impl CustomOp1 for Col2Im {
-    fn name(&self) -> &'static str {
-        "virl-col2im"
-    }
-
-    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
-        let g = self.0;
-        let cols = f32_slice(storage, layout, self.name())?;
-        if cols.len() != g.cols_len() {
-            candle_core::bail!("col2im: {} columns values, expected {:?}", cols.len(), g);
-        }
-        let mut x = vec![0f32; g.n * g.c * g.h * g.w];
-        let s = g.s;
-        g.for_each_run(|c0, x0, len| {
+    /// The adjoint of [`Im2ColGeom::im2col`]: scatter-adds columns back onto the input grid.
+    fn col2im(&self, cols: &[f32]) -> Vec<f32> {
+        let mut x = vec![0f32; self.n * self.c * self.h * self.w];
+        let s = self.s;
+        self.for_each_run(|c0, x0, len| {
             let src = &cols[c0..c0 + len];
             if s == 1 {
                 for (d, v) in x[x0..x0 + len].iter_mut().zip(src) {
@@ -192,7 +165,163 @@ impl CustomOp1 for Col2Im {
                 }
             }
         });
-        Ok((CpuStorage::F32(x), Shape::from((g.n, g.c, g.h, g.w))))
+        x
+    }
+}
+
+/// Runs `f` on the values of a CPU f32 tensor (made contiguous first).
+pub(crate) fn with_values<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> candle_core::Result<R> {
+    let t = t.contiguous()?;
+    let (storage, layout) = t.storage_and_layout();
+    let candle_core::Storage::Cpu(cpu) = &*storage else { candle_core::bail!("CPU tensors only") };
+    Ok(f(f32_slice(cpu, layout, "virl op")?))
+}
+
+/// The whole convolution on the CPU (f32) as one op with arguments `(x, weight[, bias])`:
+/// im2col, one matrix product `W (o, k*k*c) @ cols`, written straight into `(n, o, oh, ow)`
+/// with the bias. Its backward recomputes the columns from `x` and writes
+/// `dW = g @ cols^T`, `dx = col2im(W^T @ g)` (skipped when `x` needs no gradient, as for the
+/// input image) and `db = sum g`, so neither the columns nor their gradient (9x the input of
+/// a 3x3 convolution) become tensors of the graph.
+struct ConvOp(Im2ColGeom);
+
+impl ConvOp {
+    /// The kernel `(o, c, k, k)` as the rows' order: `(o, k*k*c)`.
+    fn w_mat(&self, w: &[f32], o: usize) -> Vec<f32> {
+        let Im2ColGeom { c, k, .. } = self.0;
+        let mut m = vec![0f32; w.len()];
+        for oc in 0..o {
+            for ci in 0..c {
+                for t in 0..k * k {
+                    m[(oc * k * k + t) * c + ci] = w[(oc * c + ci) * k * k + t];
+                }
+            }
+        }
+        m
+    }
+
+    fn fwd(&self, x: &[f32], w: &[f32], w_shape: &Shape, bias: Option<&[f32]>) -> candle_core::Result<(CpuStorage, Shape)> {
+        let g = self.0;
+        let (o, c, k, _) = w_shape.dims4()?;
+        if x.len() != g.n * g.c * g.h * g.w || c != g.c || k != g.k || bias.is_some_and(|b| b.len() != o) {
+            candle_core::bail!("conv: input of {} values, kernel {w_shape:?}, expected {g:?}", x.len());
+        }
+        let cols = g.im2col(x);
+        let (kk, np, p) = (g.k * g.k * g.c, g.n * g.oh * g.ow, g.oh * g.ow);
+        // (o, n*oh*ow)
+        let mut prod = vec![0f32; o * np];
+        matmul(o, np, kk, (&self.w_mat(w, o), kk, 1), (&cols, np, 1), &mut prod);
+        drop(cols);
+        // (o, n, p) -> (n, o, p), plus the bias
+        let mut out = vec![0f32; o * np];
+        for oc in 0..o {
+            let b = bias.map_or(0.0, |b| b[oc]);
+            for ni in 0..g.n {
+                let src = &prod[oc * np + ni * p..oc * np + (ni + 1) * p];
+                for (d, v) in out[(ni * o + oc) * p..(ni * o + oc + 1) * p].iter_mut().zip(src) {
+                    *d = v + b;
+                }
+            }
+        }
+        Ok((CpuStorage::F32(out), Shape::from((g.n, o, g.oh, g.ow))))
+    }
+
+    /// `(dx, dW, db)`; `dx` only when `x` tracks gradients, `db` only with a bias.
+    fn bwd_all(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        with_bias: bool,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Tensor, Option<Tensor>)> {
+        let g = self.0;
+        let (o, c, k, _) = w.dims4()?;
+        let (kk, np, p) = (k * k * c, g.n * g.oh * g.ow, g.oh * g.ow);
+        // g_t (o, n*p) from grad (n, o, p)
+        let (g_t, db) = with_values(grad, |gv| {
+            let mut g_t = vec![0f32; o * np];
+            let mut db = vec![0f32; o];
+            for ni in 0..g.n {
+                for (oc, d) in db.iter_mut().enumerate() {
+                    let src = &gv[(ni * o + oc) * p..(ni * o + oc + 1) * p];
+                    g_t[oc * np + ni * p..oc * np + (ni + 1) * p].copy_from_slice(src);
+                    *d += src.iter().sum::<f32>();
+                }
+            }
+            (g_t, db)
+        })?;
+        let cols = with_values(x, |xv| g.im2col(xv))?;
+        // dW_mat (o, kk) = g_t (o, np) @ cols^T (np, kk)
+        let mut dw_mat = vec![0f32; o * kk];
+        matmul(o, kk, np, (&g_t, np, 1), (&cols, 1, np), &mut dw_mat);
+        drop(cols);
+        let mut dw = vec![0f32; o * kk];
+        for oc in 0..o {
+            for ci in 0..c {
+                for t in 0..k * k {
+                    dw[(oc * c + ci) * k * k + t] = dw_mat[(oc * k * k + t) * c + ci];
+                }
+            }
+        }
+        let dev = x.device();
+        let dx = if x.track_op() {
+            let w_mat = with_values(w, |wv| self.w_mat(wv, o))?;
+            // dcols (kk, np) = W_mat^T (kk, o) @ g_t (o, np)
+            let mut dcols = vec![0f32; kk * np];
+            matmul(kk, np, o, (&w_mat, 1, kk), (&g_t, np, 1), &mut dcols);
+            Some(Tensor::from_vec(g.col2im(&dcols), (g.n, g.c, g.h, g.w), dev)?)
+        } else {
+            None
+        };
+        let db = if with_bias { Some(Tensor::from_vec(db, o, dev)?) } else { None };
+        Ok((dx, Tensor::from_vec(dw, w.dims(), dev)?, db))
+    }
+}
+
+impl CustomOp2 for ConvOp {
+    fn name(&self) -> &'static str {
+        "virl-conv2d"
+    }
+
+    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
+        let name = CustomOp2::name(self);
+        self.fwd(f32_slice(s1, l1, name)?, f32_slice(s2, l2, name)?, l2.shape(), None)
+    }
+
+    fn bwd(&self, x: &Tensor, w: &Tensor, _res: &Tensor, grad: &Tensor) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
+        let (dx, dw, _) = self.bwd_all(x, w, false, grad)?;
+        Ok((dx, Some(dw)))
+    }
+}
+
+impl CustomOp3 for ConvOp {
+    fn name(&self) -> &'static str {
+        "virl-conv2d-bias"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let name = CustomOp3::name(self);
+        self.fwd(f32_slice(s1, l1, name)?, f32_slice(s2, l2, name)?, l2.shape(), Some(f32_slice(s3, l3, name)?))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _b: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let (dx, dw, db) = self.bwd_all(x, w, true, grad)?;
+        Ok((dx, Some(dw), db))
     }
 }
 
@@ -237,11 +366,15 @@ impl Conv2d {
         }
         let (oh, ow) = ((h + 2 * p - k) / s + 1, (w + 2 * p - k) / s + 1);
         let g = Im2ColGeom { n, c, h, w, k, s, p, oh, ow };
-        let cols = if use_views || !xs.device().is_cpu() || xs.dtype() != DType::F32 {
-            self.cols_by_views(xs, g)?
-        } else {
-            xs.contiguous()?.apply_op1(Im2Col(g))?
-        };
+        let fused = !use_views && xs.device().is_cpu() && xs.dtype() == DType::F32 && self.weight.dtype() == DType::F32;
+        if fused {
+            let (x, w) = (xs.contiguous()?, self.weight.contiguous()?);
+            return match &self.bias {
+                Some(b) => x.apply_op3(&w, &b.contiguous()?, ConvOp(g)),
+                None => x.apply_op2(&w, ConvOp(g)),
+            };
+        }
+        let cols = self.cols_by_views(xs, g)?;
         // the kernel to match the rows: (o, k*k*c)
         let w_mat = self.weight.permute((0, 2, 3, 1))?.reshape((o, k * k * c))?;
         let out = w_mat.matmul(&cols)?; // (o, n*oh*ow)

@@ -1,9 +1,10 @@
 //! [`FrozenBatchNorm2d`]: BatchNorm in evaluation mode, with frozen running statistics.
 
-use candle_core::{Module, Tensor};
+use candle_core::{CpuStorage, CustomOp2, CustomOp3, DType, Layout, Module, Shape, Tensor};
 use candle_nn::{Init, VarBuilder};
 
 use crate::error::Result;
+use crate::nn::conv2d::with_values;
 
 /// BatchNorm2d as torch computes it in `eval()` mode:
 ///
@@ -51,12 +52,245 @@ impl FrozenBatchNorm2d {
     }
 }
 
-impl Module for FrozenBatchNorm2d {
-    fn forward(&self, xs: &Tensor) -> candle_core::Result<Tensor> {
-        // (c,): fold the statistics into one scale and shift per channel.
+impl FrozenBatchNorm2d {
+    /// `act(bn(xs) [+ residual])`, with `act` ReLU when `relu`: the BatchNorm, the residual sum
+    /// and the ReLU of a ResNet block in one pass on the CPU (f32), with a backward that writes
+    /// the input, residual and per-channel gradients in one pass too. Elsewhere the same
+    /// composition of candle ops. The gradient of the ReLU at exactly 0 is 1, as candle's.
+    pub fn forward_act(&self, xs: &Tensor, residual: Option<&Tensor>, relu: bool) -> candle_core::Result<Tensor> {
         let (scale, shift) = self.scale_shift()?;
+        let fused = xs.device().is_cpu()
+            && xs.dtype() == DType::F32
+            && xs.rank() == 4
+            && residual.is_none_or(|r| r.dims() == xs.dims() && r.dtype() == DType::F32);
+        if fused {
+            let ss = Tensor::stack(&[&scale, &shift], 0)?; // (2, c)
+            let op = AffineAct { relu };
+            return match residual {
+                Some(r) => xs.contiguous()?.apply_op3(&ss, &r.contiguous()?, op),
+                None => xs.contiguous()?.apply_op2(&ss, op),
+            };
+        }
         let c = scale.dim(0)?;
         // (n, c, h, w)
-        xs.broadcast_mul(&scale.reshape((1, c, 1, 1))?)?.broadcast_add(&shift.reshape((1, c, 1, 1))?)
+        let mut out = xs.broadcast_mul(&scale.reshape((1, c, 1, 1))?)?.broadcast_add(&shift.reshape((1, c, 1, 1))?)?;
+        if let Some(r) = residual {
+            out = (out + r)?;
+        }
+        if relu {
+            out = out.relu()?;
+        }
+        Ok(out)
+    }
+}
+
+impl Module for FrozenBatchNorm2d {
+    fn forward(&self, xs: &Tensor) -> candle_core::Result<Tensor> {
+        self.forward_act(xs, None, false)
+    }
+}
+
+/// `act(x * ss[0, c] + ss[1, c] [+ residual])` over `(n, c, h, w)`.
+struct AffineAct {
+    relu: bool,
+}
+
+fn cpu_f32<'a>(storage: &'a CpuStorage, layout: &Layout, what: &str) -> candle_core::Result<&'a [f32]> {
+    let CpuStorage::F32(v) = storage else { candle_core::bail!("{what}: f32 only") };
+    let Some((a, b)) = layout.contiguous_offsets() else { candle_core::bail!("{what}: contiguous input only") };
+    Ok(&v[a..b])
+}
+
+impl AffineAct {
+    fn fwd(&self, x: &[f32], ss: &[f32], res: Option<&[f32]>, shape: &Shape) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (_, c, h, w) = shape.dims4()?;
+        if ss.len() != 2 * c || res.is_some_and(|r| r.len() != x.len()) {
+            candle_core::bail!("affine act: {c} channels, {} scale/shift values", ss.len());
+        }
+        let hw = h * w;
+        let mut y = vec![0f32; x.len()];
+        for (p, (yp, xp)) in y.chunks_exact_mut(hw).zip(x.chunks_exact(hw)).enumerate() {
+            let (sc, sh) = (ss[p % c], ss[c + p % c]);
+            match res {
+                Some(r) => {
+                    for ((yv, xv), rv) in yp.iter_mut().zip(xp).zip(&r[p * hw..(p + 1) * hw]) {
+                        let z = xv * sc + sh + rv;
+                        *yv = if self.relu { z.max(0.0) } else { z };
+                    }
+                }
+                None => {
+                    for (yv, xv) in yp.iter_mut().zip(xp) {
+                        let z = xv * sc + sh;
+                        *yv = if self.relu { z.max(0.0) } else { z };
+                    }
+                }
+            }
+        }
+        Ok((CpuStorage::F32(y), shape.clone()))
+    }
+
+    /// Gradients of `x`, `ss` and the residual (when there is one).
+    fn bwd_all(
+        &self,
+        x: &Tensor,
+        ss: &Tensor,
+        res: Option<&Tensor>,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Tensor, Tensor, Option<Tensor>)> {
+        let (_, c, h, w) = x.dims4()?;
+        let hw = h * w;
+        let xv = with_values(x, <[f32]>::to_vec)?;
+        let ssv = with_values(ss, <[f32]>::to_vec)?;
+        let rv = res.map(|r| with_values(r, <[f32]>::to_vec)).transpose()?;
+        let (gx, gss, gres) = with_values(grad, |g| {
+            let mut gx = vec![0f32; xv.len()];
+            let mut gres = rv.as_ref().map(|_| vec![0f32; xv.len()]);
+            let (mut d_scale, mut d_shift) = (vec![0f64; c], vec![0f64; c]);
+            for p in 0..xv.len() / hw {
+                let ch = p % c;
+                let (sc, sh) = (ssv[ch], ssv[c + ch]);
+                let (mut acc_s, mut acc_b) = (0f32, 0f32);
+                for i in p * hw..(p + 1) * hw {
+                    let z = xv[i] * sc + sh + rv.as_ref().map_or(0.0, |r| r[i]);
+                    // candle's ReLU gradient: 1 where the input is >= 0
+                    let gm = if self.relu && z < 0.0 { 0.0 } else { g[i] };
+                    gx[i] = gm * sc;
+                    if let Some(gr) = gres.as_mut() {
+                        gr[i] = gm;
+                    }
+                    acc_s += gm * xv[i];
+                    acc_b += gm;
+                }
+                d_scale[ch] += f64::from(acc_s);
+                d_shift[ch] += f64::from(acc_b);
+            }
+            let gss: Vec<f32> = d_scale.iter().chain(&d_shift).map(|&v| v as f32).collect();
+            (gx, gss, gres)
+        })?;
+        let dev = x.device();
+        Ok((
+            Tensor::from_vec(gx, x.dims(), dev)?,
+            Tensor::from_vec(gss, (2, c), dev)?,
+            gres.map(|g| Tensor::from_vec(g, x.dims(), dev)).transpose()?,
+        ))
+    }
+}
+
+impl CustomOp2 for AffineAct {
+    fn name(&self) -> &'static str {
+        "virl-affine-act"
+    }
+
+    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
+        let name = CustomOp2::name(self);
+        self.fwd(cpu_f32(s1, l1, name)?, cpu_f32(s2, l2, name)?, None, l1.shape())
+    }
+
+    fn bwd(&self, x: &Tensor, ss: &Tensor, _res: &Tensor, grad: &Tensor) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
+        let (gx, gss, _) = self.bwd_all(x, ss, None, grad)?;
+        Ok((Some(gx), Some(gss)))
+    }
+}
+
+impl CustomOp3 for AffineAct {
+    fn name(&self) -> &'static str {
+        "virl-affine-add-act"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let name = CustomOp3::name(self);
+        self.fwd(cpu_f32(s1, l1, name)?, cpu_f32(s2, l2, name)?, Some(cpu_f32(s3, l3, name)?), l1.shape())
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        ss: &Tensor,
+        residual: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let (gx, gss, gr) = self.bwd_all(x, ss, Some(residual), grad)?;
+        Ok((Some(gx), Some(gss), gr))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{Device, Var};
+
+    fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
+        (a - b).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap()
+    }
+
+    /// The fused op against the plain composition of candle ops (the non-CPU path), values
+    /// and gradients of the input, the residual and the affine parameters, with exact zeros
+    /// before the ReLU (whose gradient there is 1).
+    #[test]
+    fn fused_affine_residual_relu_matches_candle_ops_in_values_and_gradients() {
+        let dev = &Device::Cpu;
+        let (n, c, h, w) = (3, 4, 5, 6);
+        let weight = Var::randn(1f32, 0.3, c, dev).unwrap();
+        let bias = Var::from_vec(vec![0.0f32, 0.5, -0.3, 0.1], c, dev).unwrap();
+        let mean = Tensor::from_vec(vec![0.0f32, 0.2, -0.1, 0.3], c, dev).unwrap();
+        let var = Tensor::from_vec(vec![1.0f32, 0.5, 2.0, 0.8], c, dev).unwrap();
+        let bn = FrozenBatchNorm2d {
+            weight: weight.as_tensor().clone(),
+            bias: bias.as_tensor().clone(),
+            running_mean: mean,
+            running_var: var,
+            eps: FrozenBatchNorm2d::EPS,
+        };
+        // channel 0: mean 0 and bias 0, and zero inputs there: the pre-activation is exactly 0
+        let mut xv: Vec<f32> = Tensor::randn(0f32, 1.0, (n, c, h, w), dev).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+        for p in (0..n * c).filter(|p| p % c == 0) {
+            xv[p * h * w..p * h * w + 7].fill(0.0);
+        }
+        let x = Var::from_vec(xv, (n, c, h, w), dev).unwrap();
+        let mut rv: Vec<f32> = Tensor::randn(0f32, 1.0, (n, c, h, w), dev).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+        for p in (0..n * c).filter(|p| p % c == 0) {
+            rv[p * h * w..p * h * w + 7].fill(0.0);
+        }
+        let r = Var::from_vec(rv, (n, c, h, w), dev).unwrap();
+        let g = Tensor::randn(0f32, 1.0, (n, c, h, w), dev).unwrap();
+        for (residual, relu) in [(false, false), (false, true), (true, true), (true, false)] {
+            let res = residual.then(|| r.as_tensor());
+            let fused = bn.forward_act(x.as_tensor(), res, relu).unwrap();
+            // the composition, as off the CPU
+            let (scale, shift) = bn.scale_shift().unwrap();
+            let mut plain = x
+                .as_tensor()
+                .broadcast_mul(&scale.reshape((1, c, 1, 1)).unwrap())
+                .unwrap()
+                .broadcast_add(&shift.reshape((1, c, 1, 1)).unwrap())
+                .unwrap();
+            if let Some(r) = res {
+                plain = (plain + r).unwrap();
+            }
+            if relu {
+                plain = plain.relu().unwrap();
+            }
+            assert!(max_diff(&fused, &plain) < 1e-6, "values {residual} {relu}");
+            let gf = (fused * &g).unwrap().sum_all().unwrap().backward().unwrap();
+            let gp = (plain * &g).unwrap().sum_all().unwrap().backward().unwrap();
+            let mut vars = vec![&x, &weight, &bias];
+            if residual {
+                vars.push(&r);
+            }
+            for v in vars {
+                let (a, b) = (gf.get(v).unwrap(), gp.get(v).unwrap());
+                let scale = b.abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap().max(1.0);
+                assert!(max_diff(a, b) <= 1e-5 * scale, "gradient {residual} {relu}: {}", max_diff(a, b));
+            }
+        }
     }
 }

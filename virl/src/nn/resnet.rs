@@ -123,13 +123,13 @@ impl BasicBlock {
 
 impl Module for BasicBlock {
     fn forward(&self, xs: &Tensor) -> candle_core::Result<Tensor> {
-        let out = self.bn1.forward(&self.conv1.forward(xs)?)?.relu()?;
-        let out = self.bn2.forward(&self.conv2.forward(&out)?)?;
+        let out = self.bn1.forward_act(&self.conv1.forward(xs)?, None, true)?;
         let identity = match &self.downsample {
             Some((conv, bn)) => bn.forward(&conv.forward(xs)?)?,
             None => xs.clone(),
         };
-        (out + identity)?.relu()
+        // relu(bn2(conv2(out)) + identity), fused
+        self.bn2.forward_act(&self.conv2.forward(&out)?, Some(&identity), true)
     }
 }
 
@@ -283,7 +283,7 @@ impl ResNet {
     /// The stem: `(n, 3, h, w)` -> conv 7x7/2, BN, ReLU -> `(n, c0, h/2, w/2)` -> max pool 3x3/2
     /// -> `(n, c0, h/4, w/4)` (sizes rounded up).
     fn stem(&self, xs: &Tensor) -> candle_core::Result<Tensor> {
-        max_pool_3x3_s2_p1(&self.bn1.forward(&self.conv1.forward(xs)?)?.relu()?)
+        max_pool_3x3_s2_p1(&self.bn1.forward_act(&self.conv1.forward(xs)?, None, true)?)
     }
 
     /// Global average pool and optional `fc` of the last stage's output: `(n, c, h', w')` ->

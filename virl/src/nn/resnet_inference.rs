@@ -343,7 +343,7 @@ impl FoldedConv {
 
 /// `c (m, n) = a (m, k) @ b (k, n)`, `c` row-major, `a` and `b` given as (values, row stride,
 /// column stride); on candle's thread count.
-fn matmul(m: usize, n: usize, k: usize, a: (&[f32], usize, usize), b: (&[f32], usize, usize), c: &mut [f32]) {
+pub(crate) fn matmul(m: usize, n: usize, k: usize, a: (&[f32], usize, usize), b: (&[f32], usize, usize), c: &mut [f32]) {
     let last = |rows: usize, cols: usize, rs: usize, cs: usize| (rows - 1) * rs + (cols - 1) * cs + 1;
     assert!(m > 0 && n > 0 && k > 0, "matmul: empty");
     assert!(
