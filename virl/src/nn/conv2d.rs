@@ -18,7 +18,7 @@ use candle_core::{CpuStorage, CustomOp2, CustomOp3, DType, Layout, Module, Shape
 use candle_nn::VarBuilder;
 
 use crate::error::Result;
-use crate::nn::resnet_inference::matmul;
+use crate::nn::resnet_inference::{matmul, nonzero_window, Window};
 
 /// A square-kernel 2-D convolution with stride and zero padding.
 #[derive(Debug, Clone)]
@@ -185,6 +185,206 @@ pub(crate) fn with_values<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> candle_
 /// a 3x3 convolution) become tensors of the graph.
 struct ConvOp(Im2ColGeom);
 
+/// [`ConvOp`] for an input that needs no gradient (the input images): an output position
+/// whose receptive field holds only zeros of its image is the bias, so only each image's
+/// window (the outputs that reach its non-zero bounding box) is computed, in the forward pass
+/// and in `dW` (the columns outside are zero and add nothing). The masked node images of
+/// VIRL are mostly zero, which makes the stem's columns a small fraction of the dense ones.
+struct WindowedConvOp(Im2ColGeom);
+
+impl WindowedConvOp {
+    /// Each image's output window and the columns `(k*k*c, total)` of all windows, rows
+    /// `(ky, kx, c)`, the windows' positions image after image, row-major.
+    fn windows_and_cols(&self, x: &[f32]) -> (Vec<Window>, Vec<f32>) {
+        let Im2ColGeom { n, c, h, w, k, s, p, oh, ow } = self.0;
+        let plane = c * h * w;
+        let windows: Vec<Window> =
+            (0..n).map(|i| nonzero_window(&x[i * plane..(i + 1) * plane], c, h, w).through(k, s, p, oh, ow)).collect();
+        let total: usize = windows.iter().map(Window::area).sum();
+        let mut cols = vec![0f32; k * k * c * total];
+        let mut off = 0;
+        for (i, win) in windows.iter().enumerate() {
+            if win.is_empty() {
+                continue;
+            }
+            let ww = win.x1 - win.x0;
+            for ky in 0..k {
+                for kx in 0..k {
+                    let x_lo = win.x0.max(p.saturating_sub(kx).div_ceil(s));
+                    let x_hi = if w + p > kx { win.x1.min((w + p - kx - 1) / s + 1) } else { 0 };
+                    if x_lo >= x_hi {
+                        continue;
+                    }
+                    for ci in 0..c {
+                        let row = (ky * k + kx) * c + ci;
+                        let src_plane = &x[(i * c + ci) * h * w..(i * c + ci + 1) * h * w];
+                        let dst = &mut cols[row * total + off..row * total + off + win.area()];
+                        for y in win.y0..win.y1 {
+                            let Some(iy) = (s * y + ky).checked_sub(p).filter(|&v| v < h) else { continue };
+                            let src = &src_plane[iy * w..(iy + 1) * w];
+                            let at = (y - win.y0) * ww;
+                            let d = &mut dst[at + x_lo - win.x0..at + x_hi - win.x0];
+                            for (dv, sv) in d.iter_mut().zip(src[s * x_lo + kx - p..].iter().step_by(s)) {
+                                *dv = *sv;
+                            }
+                        }
+                    }
+                }
+            }
+            off += win.area();
+        }
+        (windows, cols)
+    }
+
+    fn fwd(
+        &self,
+        x: &[f32],
+        w: &[f32],
+        w_shape: &Shape,
+        bias: Option<&[f32]>,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let g = self.0;
+        let (o, c, k, _) = w_shape.dims4()?;
+        if x.len() != g.n * g.c * g.h * g.w || c != g.c || k != g.k || bias.is_some_and(|b| b.len() != o) {
+            candle_core::bail!("conv: input of {} values, kernel {w_shape:?}, expected {g:?}", x.len());
+        }
+        let p = g.oh * g.ow;
+        let mut out = vec![0f32; g.n * o * p];
+        if let Some(b) = bias {
+            for (plane, bv) in out.chunks_exact_mut(p).zip(b.iter().cycle()) {
+                plane.fill(*bv);
+            }
+        }
+        let (windows, cols) = self.windows_and_cols(x);
+        let total: usize = windows.iter().map(Window::area).sum();
+        if total > 0 {
+            let kk = k * k * c;
+            let mut prod = vec![0f32; o * total];
+            matmul(o, total, kk, (&ConvOp(g).w_mat(w, o), kk, 1), (&cols, total, 1), &mut prod);
+            let mut off = 0;
+            for (i, win) in windows.iter().enumerate() {
+                let ww = win.x1 - win.x0;
+                for oc in 0..o {
+                    let b = bias.map_or(0.0, |b| b[oc]);
+                    for y in win.y0..win.y1 {
+                        let src = &prod[oc * total + off + (y - win.y0) * ww..oc * total + off + (y - win.y0 + 1) * ww];
+                        let at = (i * o + oc) * p + y * g.ow;
+                        for (d, v) in out[at + win.x0..at + win.x1].iter_mut().zip(src) {
+                            *d = v + b;
+                        }
+                    }
+                }
+                off += win.area();
+            }
+        }
+        Ok((CpuStorage::F32(out), Shape::from((g.n, o, g.oh, g.ow))))
+    }
+
+    /// `(dW, db)`.
+    fn bwd_all(&self, x: &Tensor, w: &Tensor, grad: &Tensor) -> candle_core::Result<(Tensor, Tensor)> {
+        let g = self.0;
+        let (o, c, k, _) = w.dims4()?;
+        let (kk, p) = (k * k * c, g.oh * g.ow);
+        let (windows, cols) = with_values(x, |xv| self.windows_and_cols(xv))?;
+        let total: usize = windows.iter().map(Window::area).sum();
+        // the gradient at the windows' positions, (o, total), and db over every position
+        let (g_win, db) = with_values(grad, |gv| {
+            let mut g_win = vec![0f32; o * total];
+            let mut db = vec![0f32; o];
+            for (plane, d) in gv.chunks_exact(p).zip((0..o).cycle()) {
+                db[d] += plane.iter().sum::<f32>();
+            }
+            let mut off = 0;
+            for (i, win) in windows.iter().enumerate() {
+                let ww = win.x1 - win.x0;
+                for oc in 0..o {
+                    for y in win.y0..win.y1 {
+                        let at = (i * o + oc) * p + y * g.ow;
+                        let dst = oc * total + off + (y - win.y0) * ww;
+                        g_win[dst..dst + ww].copy_from_slice(&gv[at + win.x0..at + win.x1]);
+                    }
+                }
+                off += win.area();
+            }
+            (g_win, db)
+        })?;
+        let mut dw = vec![0f32; o * kk];
+        if total > 0 {
+            // dW_mat (o, kk) = g_win (o, total) @ cols^T (total, kk)
+            let mut dw_mat = vec![0f32; o * kk];
+            matmul(o, kk, total, (&g_win, total, 1), (&cols, 1, total), &mut dw_mat);
+            for oc in 0..o {
+                for ci in 0..c {
+                    for t in 0..k * k {
+                        dw[(oc * c + ci) * k * k + t] = dw_mat[(oc * k * k + t) * c + ci];
+                    }
+                }
+            }
+        }
+        let dev = x.device();
+        Ok((Tensor::from_vec(dw, w.dims(), dev)?, Tensor::from_vec(db, o, dev)?))
+    }
+}
+
+impl CustomOp2 for WindowedConvOp {
+    fn name(&self) -> &'static str {
+        "virl-conv2d-windowed"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let name = CustomOp2::name(self);
+        self.fwd(f32_slice(s1, l1, name)?, f32_slice(s2, l2, name)?, l2.shape(), None)
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
+        let (dw, _) = self.bwd_all(x, w, grad)?;
+        Ok((None, Some(dw)))
+    }
+}
+
+impl CustomOp3 for WindowedConvOp {
+    fn name(&self) -> &'static str {
+        "virl-conv2d-windowed-bias"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let name = CustomOp3::name(self);
+        self.fwd(f32_slice(s1, l1, name)?, f32_slice(s2, l2, name)?, l2.shape(), Some(f32_slice(s3, l3, name)?))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _b: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let (dw, db) = self.bwd_all(x, w, grad)?;
+        Ok((None, Some(dw), Some(db)))
+    }
+}
+
 impl ConvOp {
     /// The kernel `(o, c, k, k)` as the rows' order: `(o, k*k*c)`.
     fn w_mat(&self, w: &[f32], o: usize) -> Vec<f32> {
@@ -200,7 +400,13 @@ impl ConvOp {
         m
     }
 
-    fn fwd(&self, x: &[f32], w: &[f32], w_shape: &Shape, bias: Option<&[f32]>) -> candle_core::Result<(CpuStorage, Shape)> {
+    fn fwd(
+        &self,
+        x: &[f32],
+        w: &[f32],
+        w_shape: &Shape,
+        bias: Option<&[f32]>,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
         let g = self.0;
         let (o, c, k, _) = w_shape.dims4()?;
         if x.len() != g.n * g.c * g.h * g.w || c != g.c || k != g.k || bias.is_some_and(|b| b.len() != o) {
@@ -283,12 +489,24 @@ impl CustomOp2 for ConvOp {
         "virl-conv2d"
     }
 
-    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
         let name = CustomOp2::name(self);
         self.fwd(f32_slice(s1, l1, name)?, f32_slice(s2, l2, name)?, l2.shape(), None)
     }
 
-    fn bwd(&self, x: &Tensor, w: &Tensor, _res: &Tensor, grad: &Tensor) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
         let (dx, dw, _) = self.bwd_all(x, w, false, grad)?;
         Ok((dx, Some(dw)))
     }
@@ -369,9 +587,13 @@ impl Conv2d {
         let fused = !use_views && xs.device().is_cpu() && xs.dtype() == DType::F32 && self.weight.dtype() == DType::F32;
         if fused {
             let (x, w) = (xs.contiguous()?, self.weight.contiguous()?);
-            return match &self.bias {
-                Some(b) => x.apply_op3(&w, &b.contiguous()?, ConvOp(g)),
-                None => x.apply_op2(&w, ConvOp(g)),
+            // an input without gradient (the images): only the windows its non-zeros reach
+            let windowed = !xs.track_op();
+            return match (&self.bias, windowed) {
+                (Some(b), false) => x.apply_op3(&w, &b.contiguous()?, ConvOp(g)),
+                (None, false) => x.apply_op2(&w, ConvOp(g)),
+                (Some(b), true) => x.apply_op3(&w, &b.contiguous()?, WindowedConvOp(g)),
+                (None, true) => x.apply_op2(&w, WindowedConvOp(g)),
             };
         }
         let cols = self.cols_by_views(xs, g)?;
@@ -418,6 +640,50 @@ mod tests {
             let t = Tensor::from_vec(bumped, x.dims(), x.device()).unwrap();
             let d = loss(&t) - base;
             assert!((d - g[i]).abs() < 1e-3 * g[i].abs().max(1.0), "entry {i}: {d} vs {}", g[i]);
+        }
+    }
+
+    #[test]
+    fn windowed_op_on_masked_inputs_matches_the_view_path_in_values_and_kernel_gradients() {
+        let dev = &Device::Cpu;
+        for (c, o, k, s, p, h, w, bias) in
+            [(3, 4, 7, 2, 3, 13, 10, false), (3, 5, 3, 1, 1, 9, 9, true), (2, 3, 1, 2, 0, 7, 6, true)]
+        {
+            // images zero outside a box: at a corner, one pixel, the whole image, nothing
+            let boxes =
+                [(0, 3, 0, 4), (h / 2, h / 2 + 1, w / 2, w / 2 + 1), (0, h, 0, w), (0, 0, 0, 0), (h - 2, h, 1, w)];
+            let noise = Tensor::rand(0.1f32, 1.0, (boxes.len(), c, h, w), dev).unwrap().flatten_all().unwrap();
+            let mut xv = noise.to_vec1::<f32>().unwrap();
+            for (i, &(r0, r1, c0, c1)) in boxes.iter().enumerate() {
+                for ci in 0..c {
+                    for r in 0..h {
+                        for col in 0..w {
+                            if !((r0..r1).contains(&r) && (c0..c1).contains(&col)) {
+                                xv[((i * c + ci) * h + r) * w + col] = 0.0;
+                            }
+                        }
+                    }
+                }
+            }
+            let x = Tensor::from_vec(xv, (boxes.len(), c, h, w), dev).unwrap(); // no gradient
+            let wt = Var::randn(0f32, 1f32, (o, c, k, k), dev).unwrap();
+            let b = Var::randn(0f32, 1f32, o, dev).unwrap();
+            let conv = Conv2d::from_parts(wt.as_tensor().clone(), bias.then(|| b.as_tensor().clone()), s, p);
+            let got = conv.forward_with(&x, false).unwrap();
+            let want = conv.forward_with(&x, true).unwrap();
+            assert!(max_diff(&got, &want) < 1e-5, "forward {c} {o} {k} {s} {p}");
+            let r = Tensor::randn(0f32, 1f32, got.dims(), dev).unwrap();
+            let ga = (got * &r).unwrap().sum_all().unwrap().backward().unwrap();
+            let gb = (want * &r).unwrap().sum_all().unwrap().backward().unwrap();
+            let mut vars = vec![&wt];
+            if bias {
+                vars.push(&b);
+            }
+            for v in vars {
+                let (a, want) = (ga.get(v).unwrap(), gb.get(v).unwrap());
+                let scale = want.abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap().max(1.0);
+                assert!(max_diff(a, want) <= 1e-5 * scale, "gradient {c} {o} {k} {s} {p}: {}", max_diff(a, want));
+            }
         }
     }
 

@@ -102,7 +102,13 @@ fn cpu_f32<'a>(storage: &'a CpuStorage, layout: &Layout, what: &str) -> candle_c
 }
 
 impl AffineAct {
-    fn fwd(&self, x: &[f32], ss: &[f32], res: Option<&[f32]>, shape: &Shape) -> candle_core::Result<(CpuStorage, Shape)> {
+    fn fwd(
+        &self,
+        x: &[f32],
+        ss: &[f32],
+        res: Option<&[f32]>,
+        shape: &Shape,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
         let (_, c, h, w) = shape.dims4()?;
         if ss.len() != 2 * c || res.is_some_and(|r| r.len() != x.len()) {
             candle_core::bail!("affine act: {c} channels, {} scale/shift values", ss.len());
@@ -181,12 +187,24 @@ impl CustomOp2 for AffineAct {
         "virl-affine-act"
     }
 
-    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
         let name = CustomOp2::name(self);
         self.fwd(cpu_f32(s1, l1, name)?, cpu_f32(s2, l2, name)?, None, l1.shape())
     }
 
-    fn bwd(&self, x: &Tensor, ss: &Tensor, _res: &Tensor, grad: &Tensor) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
+    fn bwd(
+        &self,
+        x: &Tensor,
+        ss: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
         let (gx, gss, _) = self.bwd_all(x, ss, None, grad)?;
         Ok((Some(gx), Some(gss)))
     }
@@ -251,12 +269,14 @@ mod tests {
             eps: FrozenBatchNorm2d::EPS,
         };
         // channel 0: mean 0 and bias 0, and zero inputs there: the pre-activation is exactly 0
-        let mut xv: Vec<f32> = Tensor::randn(0f32, 1.0, (n, c, h, w), dev).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+        let mut xv: Vec<f32> =
+            Tensor::randn(0f32, 1.0, (n, c, h, w), dev).unwrap().flatten_all().unwrap().to_vec1().unwrap();
         for p in (0..n * c).filter(|p| p % c == 0) {
             xv[p * h * w..p * h * w + 7].fill(0.0);
         }
         let x = Var::from_vec(xv, (n, c, h, w), dev).unwrap();
-        let mut rv: Vec<f32> = Tensor::randn(0f32, 1.0, (n, c, h, w), dev).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+        let mut rv: Vec<f32> =
+            Tensor::randn(0f32, 1.0, (n, c, h, w), dev).unwrap().flatten_all().unwrap().to_vec1().unwrap();
         for p in (0..n * c).filter(|p| p % c == 0) {
             rv[p * h * w..p * h * w + 7].fill(0.0);
         }

@@ -39,11 +39,11 @@ use crate::nn::{Conv2d, FrozenBatchNorm2d, ResNet};
 
 /// Rows `y0..y1` and columns `x0..x1` of a feature map (empty when either range is empty).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-struct Window {
-    y0: usize,
-    y1: usize,
-    x0: usize,
-    x1: usize,
+pub(crate) struct Window {
+    pub(crate) y0: usize,
+    pub(crate) y1: usize,
+    pub(crate) x0: usize,
+    pub(crate) x1: usize,
 }
 
 impl Window {
@@ -53,11 +53,11 @@ impl Window {
         Self { y0: 0, y1: h, x0: 0, x1: w }
     }
 
-    fn is_empty(&self) -> bool {
+    pub(crate) fn is_empty(&self) -> bool {
         self.y0 >= self.y1 || self.x0 >= self.x1
     }
 
-    fn area(&self) -> usize {
+    pub(crate) fn area(&self) -> usize {
         if self.is_empty() {
             0
         } else {
@@ -75,7 +75,7 @@ impl Window {
 
     /// The outputs of a `k x k`, stride `s`, padding `p` sliding window (output map `oh x ow`)
     /// that read at least one input position inside `self`.
-    fn through(self, k: usize, s: usize, p: usize, oh: usize, ow: usize) -> Self {
+    pub(crate) fn through(self, k: usize, s: usize, p: usize, oh: usize, ow: usize) -> Self {
         if self.is_empty() {
             return Self::EMPTY;
         }
@@ -93,7 +93,7 @@ impl Window {
 
 /// The bounding box of the non-zero values of one `(c, h, w)` image (empty when all are zero;
 /// a NaN counts as non-zero).
-fn nonzero_window(image: &[f32], c: usize, h: usize, w: usize) -> Window {
+pub(crate) fn nonzero_window(image: &[f32], c: usize, h: usize, w: usize) -> Window {
     let mut win = Window::EMPTY;
     for ch in 0..c {
         for y in 0..h {
@@ -343,7 +343,14 @@ impl FoldedConv {
 
 /// `c (m, n) = a (m, k) @ b (k, n)`, `c` row-major, `a` and `b` given as (values, row stride,
 /// column stride); on candle's thread count.
-pub(crate) fn matmul(m: usize, n: usize, k: usize, a: (&[f32], usize, usize), b: (&[f32], usize, usize), c: &mut [f32]) {
+pub(crate) fn matmul(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: (&[f32], usize, usize),
+    b: (&[f32], usize, usize),
+    c: &mut [f32],
+) {
     let last = |rows: usize, cols: usize, rs: usize, cs: usize| (rows - 1) * rs + (cols - 1) * cs + 1;
     assert!(m > 0 && n > 0 && k > 0, "matmul: empty");
     assert!(
