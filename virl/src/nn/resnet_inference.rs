@@ -29,8 +29,11 @@
 //! state: the parameters are copied out of the tensors when the engine is built (rebuild it
 //! after the parameters change).
 
+use std::cell::Cell;
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
+
+use rayon::prelude::*;
 
 use candle_core::Tensor;
 
@@ -341,6 +344,11 @@ impl FoldedConv {
     }
 }
 
+thread_local! {
+    /// Set while a thread runs one of several chunks in parallel: its products stay on it.
+    static IN_CHUNK: Cell<bool> = const { Cell::new(false) };
+}
+
 /// `c (m, n) = a (m, k) @ b (k, n)`, `c` row-major, `a` and `b` given as (values, row stride,
 /// column stride); on candle's thread count.
 pub(crate) fn matmul(
@@ -357,7 +365,7 @@ pub(crate) fn matmul(
         a.0.len() >= last(m, k, a.1, a.2) && b.0.len() >= last(k, n, b.1, b.2) && c.len() >= m * n,
         "matmul: buffers too small"
     );
-    let threads = candle_core::utils::get_num_threads();
+    let threads = if IN_CHUNK.get() { 1 } else { candle_core::utils::get_num_threads() };
     let parallelism = if threads > 1 { gemm::Parallelism::Rayon(threads) } else { gemm::Parallelism::None };
     // SAFETY: every index the strides reach lies inside its buffer (checked above); `c` is
     // written only (read_dst = false) and does not alias `a` or `b` (a `&mut` borrow).
@@ -581,14 +589,35 @@ impl ResNetInference {
             (bh, bw) = b.conv1.out_hw(bh, bw);
             per_node = per_node.max(b.conv2.full_cols(bh, bw));
         }
-        let chunk = (CHUNK_COLS / per_node.max(1)).max(1);
-        let mut feats = Vec::with_capacity(images.len() * self.feature_dim);
-        for part in images.chunks(chunk) {
+        let mut chunk = (CHUNK_COLS / per_node.max(1)).max(1);
+        // with several threads, one chunk per thread at least (each on one thread: the small
+        // products of one node chunk parallelise worse than the chunks do)
+        let threads = candle_core::utils::get_num_threads();
+        if threads > 1 {
+            chunk = chunk.min(images.len().div_ceil(threads)).max(1);
+        }
+        let one = |part: &[&[f32]]| {
             let windows: Vec<Window> = part.iter().map(|im| nonzero_window(im, 3, h, w)).collect();
             let last = self.run(part, h, w, &windows, Some(&bg), None);
+            let mut feats = Vec::with_capacity(part.len() * self.feature_dim);
             self.head(&last, &mut feats);
-        }
-        Ok(feats)
+            feats
+        };
+        let parts: Vec<&[&[f32]]> = images.chunks(chunk).collect();
+        let feats: Vec<Vec<f32>> = if threads > 1 && parts.len() > 1 {
+            parts
+                .par_iter()
+                .map(|part| {
+                    IN_CHUNK.set(true);
+                    let f = one(part);
+                    IN_CHUNK.set(false);
+                    f
+                })
+                .collect()
+        } else {
+            parts.iter().map(|part| one(part)).collect()
+        };
+        Ok(feats.concat())
     }
 
     /// Global average pool (and `fc`) of the last maps (channels last), appended to `out`.
