@@ -1,5 +1,8 @@
-//! Images per second of the VIRL model on the CPU: inference (`model.embed`) on a batch of
-//! frames, and one pretraining step (forward, backward, `virl::Adam`) on the preset's batch.
+//! Images per second of the VIRL model on the CPU: inference on a batch of graphified frames
+//! (the reward path's frozen model, `VirlModel::embed_graphs`: `frames_per_s` computes every
+//! node, `dedup_frames_per_s` reuses copies within the batch; `--plain` adds the training
+//! path's candle forward), and one pretraining step (forward, backward, `virl::Adam`) on the
+//! preset's batch.
 //! Prints one JSON line; `benchmarks/encoder_speed_torch.py` measures the same model in torch.
 //!
 //! ```text

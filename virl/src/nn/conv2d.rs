@@ -3,16 +3,23 @@
 //!
 //! candle 0.11 differentiates `conv2d` with `conv_transpose2d`, a direct loop on the CPU, which
 //! made a ResNet training step about 9x slower than its forward pass, and it computes the input
-//! gradient even for the input image. This layer lowers the convolution to im2col by shifted,
-//! strided views (`narrow`, `reshape`, `stack`) and one matrix product:
+//! gradient even for the input image. This layer lowers the convolution to im2col and one
+//! matrix product:
 //!
 //! ```text
 //! cols[(ky, kx, c), (n, y, x)] = x_pad[n, c, s*y + ky, s*x + kx]
-//! out = W @ cols   (W: (o, k * k * c)),  reshaped to (n, o, h_out, w_out)
+//! out = W @ cols   (W: (o, k * k * c)),  as (n, o, h_out, w_out)
 //! ```
 //!
-//! whose backward is two matrix products and cheap copies. Parameters are `weight`
-//! `(o, c, k, k)` and optional `bias`, as in candle-nn and torch.
+//! On the CPU (f32) the whole convolution is one custom op (`ConvOp`: im2col, gemm, the output
+//! written in `(n, o, h, w)` order with the bias) whose backward recomputes the columns and
+//! computes `dW = g @ cols^T`, `dx = col2im(W^T @ g)` (skipped for an input without gradient)
+//! and `db`, so the columns and their gradient never become graph tensors. An input without
+//! gradient (the images) takes `WindowedConvOp`, which computes only the outputs whose
+//! receptive field reaches each image's non-zero bounding box (the rest is the bias, exactly).
+//! Elsewhere the columns are built from shifted, strided views (`narrow`, `reshape`, `cat`)
+//! and differentiated by candle. Parameters are `weight (o, c, k, k)` and optional `bias`, as
+//! in candle-nn and torch.
 
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, DType, Layout, Module, Shape, Tensor};
 use candle_nn::VarBuilder;
