@@ -15,6 +15,7 @@ mod resnet_inference;
 mod transformer_conv;
 mod unet_decoder;
 
+pub(crate) use conv2d::with_values;
 pub use conv2d::Conv2d;
 pub use frozen_batch_norm::FrozenBatchNorm2d;
 pub use graph_transformer::{GraphTransformer, GraphTransformerConfig};

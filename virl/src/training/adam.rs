@@ -17,6 +17,7 @@ use candle_core::{Tensor, Var};
 use candle_nn::VarMap;
 
 use crate::error::{Result, VirlError};
+use crate::nn::with_values;
 
 /// Adam's hyper-parameters (torch's defaults but for `lr` and `weight_decay`).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -92,7 +93,13 @@ impl Adam {
     }
 
     /// One update from `grads`; variables without a gradient are left alone (their moments too).
+    /// On the CPU (f32) each parameter is updated in one pass over its values; elsewhere by
+    /// candle ops (the same formula, each step a tensor).
     pub fn step(&mut self, grads: &GradStore) -> Result<()> {
+        self.step_with(grads, true)
+    }
+
+    fn step_with(&mut self, grads: &GradStore, fused: bool) -> Result<()> {
         self.step += 1;
         let p = self.params;
         let t = self.step as i32;
@@ -102,6 +109,14 @@ impl Adam {
                 continue;
             };
             let theta = slot.var.as_tensor();
+            let cpu_f32 = |t: &Tensor| t.device().is_cpu() && t.dtype() == candle_core::DType::F32;
+            if fused && [theta, grad, &slot.m, &slot.v].into_iter().all(cpu_f32) {
+                let (th, m, v) = fused_update(theta, grad, &slot.m, &slot.v, p, bc1, bc2)?;
+                slot.m = m;
+                slot.v = v;
+                slot.var.set(&th)?;
+                continue;
+            }
             let g = if p.weight_decay == 0.0 { grad.clone() } else { (grad + (theta * p.weight_decay)?)? };
             slot.m = ((&slot.m * p.beta1)? + (&g * (1.0 - p.beta1))?)?;
             slot.v = ((&slot.v * p.beta2)? + (g.sqr()? * (1.0 - p.beta2))?)?;
@@ -149,10 +164,85 @@ impl Adam {
     }
 }
 
+/// One Adam update of a CPU f32 parameter in one pass: `(theta, m, v)` after the step, in f32
+/// with the constants rounded as candle's scalar ops round them.
+fn fused_update(
+    theta: &Tensor,
+    grad: &Tensor,
+    m: &Tensor,
+    v: &Tensor,
+    p: AdamParams,
+    bc1: f64,
+    bc2: f64,
+) -> Result<(Tensor, Tensor, Tensor)> {
+    let (b1, b2, ob1, ob2) = (p.beta1 as f32, p.beta2 as f32, (1.0 - p.beta1) as f32, (1.0 - p.beta2) as f32);
+    let (ibc1, ibc2, wd, eps, lr) =
+        ((1.0 / bc1) as f32, (1.0 / bc2) as f32, p.weight_decay as f32, p.eps as f32, p.lr as f32);
+    let n = theta.elem_count();
+    if [grad, m, v].iter().any(|t| t.elem_count() != n) {
+        return Err(VirlError::input("adam: a gradient or moment of another size than its parameter"));
+    }
+    let (mut th_new, mut m_new, mut v_new) = (vec![0f32; n], vec![0f32; n], vec![0f32; n]);
+    with_values(theta, |th| {
+        with_values(grad, |gr| {
+            with_values(m, |mv| {
+                with_values(v, |vv| {
+                    for i in 0..n {
+                        let g = if p.weight_decay == 0.0 { gr[i] } else { gr[i] + th[i] * wd };
+                        let mi = mv[i] * b1 + g * ob1;
+                        let vi = vv[i] * b2 + (g * g) * ob2;
+                        let denom = (vi * ibc2).sqrt() + eps;
+                        th_new[i] = th[i] - ((mi * ibc1) / denom) * lr;
+                        m_new[i] = mi;
+                        v_new[i] = vi;
+                    }
+                })
+            })
+        })
+    })????;
+    let (dims, dev) = (theta.dims(), theta.device());
+    Ok((Tensor::from_vec(th_new, dims, dev)?, Tensor::from_vec(m_new, dims, dev)?, Tensor::from_vec(v_new, dims, dev)?))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use candle_core::{DType, Device};
+
+    #[test]
+    fn the_fused_cpu_update_matches_the_candle_ops_over_several_steps() {
+        let dev = &Device::Cpu;
+        let make = || {
+            let varmap = VarMap::new();
+            let init = Tensor::randn(0f32, 1.0, (7, 5), dev).unwrap();
+            let w = varmap.get((7, 5), "w", candle_nn::Init::Const(0.0), DType::F32, dev).unwrap();
+            (varmap, w, init)
+        };
+        let (vm_a, wa, init) = make();
+        let (vm_b, wb, _) = make();
+        vm_a.data().lock().unwrap()["w"].set(&init).unwrap();
+        vm_b.data().lock().unwrap()["w"].set(&init).unwrap();
+        let target = Tensor::randn(0f32, 1.0, (7, 5), dev).unwrap();
+        let mut a = Adam::new(&vm_a, AdamParams::new(0.05, 0.01)).unwrap();
+        let mut b = Adam::new(&vm_b, AdamParams::new(0.05, 0.01)).unwrap();
+        for _ in 0..5 {
+            let la = (&wa - &target).unwrap().sqr().unwrap().sum_all().unwrap();
+            let lb = (&wb - &target).unwrap().sqr().unwrap().sum_all().unwrap();
+            a.step_with(&la.backward().unwrap(), true).unwrap();
+            b.step_with(&lb.backward().unwrap(), false).unwrap();
+        }
+        let (pa, pb) =
+            (wa.flatten_all().unwrap().to_vec1::<f32>().unwrap(), wb.flatten_all().unwrap().to_vec1::<f32>().unwrap());
+        for (x, y) in pa.iter().zip(&pb) {
+            assert!((x - y).abs() <= 1e-6 * (1.0 + y.abs()), "{x} vs {y}");
+        }
+        assert!(pa != init.flatten_all().unwrap().to_vec1::<f32>().unwrap(), "the parameters moved");
+        let (sa, sb) = (a.state_tensors(), b.state_tensors());
+        for k in ["m.w", "v.w"] {
+            let d = (&sa[k] - &sb[k]).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+            assert!(d <= 1e-6, "{k}: {d}");
+        }
+    }
 
     #[test]
     fn matches_torch_adam_by_hand() {
