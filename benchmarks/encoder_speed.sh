@@ -6,8 +6,9 @@
 #   PRESETS=small THREADS=1 ITERS=3 benchmarks/encoder_speed.sh
 #   EXTRA="--frames-per-video 4" PRESETS=paper benchmarks/encoder_speed.sh   # a smaller paper batch
 #
-# The full `paper` training batch (4 x 40 frames, 800 node images at 112 px) needs about 20 GB
-# of memory in candle; see virl/README.md.
+# The full `paper` training batch (4 x 40 frames, 800 node images at 112 px) needed about 20 GB
+# of memory in candle before its fused convolution ops (4 x 4 frames: 4.7 GB then, 2.5 GB now);
+# see virl/README.md.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PYTHON=${PYTHON:-.venv/bin/python}

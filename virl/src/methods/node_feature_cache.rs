@@ -157,7 +157,7 @@ mod tests {
         let (a, b, c) = (image(4, 4, (1, 1), 0.5), image(4, 4, (1, 2), 0.5), image(4, 4, (1, 1), 0.25));
         assert_ne!(key_of(&a, 4, 4), key_of(&b, 4, 4));
         assert_ne!(key_of(&a, 4, 4), key_of(&c, 4, 4));
-        assert_ne!(key_of(&vec![0.0; 48], 4, 4), key_of(&vec![0.0; 48], 2, 8));
+        assert_ne!(key_of(&[0.0; 48], 4, 4), key_of(&[0.0; 48], 2, 8));
         let mut cache = NodeFeatureCache::default();
         let l = cache.lookup(&[&a, &b], 4, 4);
         assert!(l.found.iter().all(Option::is_none));

@@ -447,13 +447,15 @@ struct FoldedBlock {
     downsample: Option<FoldedConv>,
 }
 
+/// One block's background maps: conv1 output, downsample output (if any), block output.
+type BlockBackground = (Vec<f32>, Option<Vec<f32>>, Vec<f32>);
+
 /// Every layer's output for an all-zero input image, `(h, w, c)` each.
 #[derive(Debug)]
 struct Background {
     stem: Vec<f32>,
     pool: Vec<f32>,
-    /// Per block: conv1 output, downsample output (if any), block output.
-    blocks: Vec<(Vec<f32>, Option<Vec<f32>>, Vec<f32>)>,
+    blocks: Vec<BlockBackground>,
 }
 
 /// A [`ResNet`]'s inference forward on the CPU: folded BatchNorm, masked-window convolutions
