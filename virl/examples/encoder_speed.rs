@@ -1,5 +1,8 @@
-//! Images per second of the VIRL model on the CPU: inference (`model.embed`) on a batch of
-//! frames, and one pretraining step (forward, backward, `virl::Adam`) on the preset's batch.
+//! Images per second of the VIRL model on the CPU: inference on a batch of graphified frames
+//! (the reward path's frozen model, `VirlModel::embed_graphs`: `frames_per_s` computes every
+//! node, `dedup_frames_per_s` reuses copies within the batch; `--plain` adds the training
+//! path's candle forward), and one pretraining step (forward, backward, `virl::Adam`) on the
+//! preset's batch.
 //! Prints one JSON line; `benchmarks/encoder_speed_torch.py` measures the same model in torch.
 //!
 //! ```text
@@ -10,7 +13,9 @@
 //! Options: `--preset small|paper|tiny` (small), `--frames N` inference batch (64), `--iters K`
 //! timed iterations after one warm-up, median reported (5), `--train-iters K` (default: `--iters`),
 //! `--batch-videos B` / `--frames-per-video T` (default: the preset's pretraining batch),
-//! `--no-train` / `--no-infer`, `--print-config` (print the preset's `VirlConfig` JSON and exit: the
+//! `--no-train` / `--no-infer`, `--plain` (also time inference through the training path's candle
+//! forward, the pre-engine implementation), `--device cpu|cuda|metal` (cpu; cuda and metal need
+//! `--features cuda` / `metal`), `--print-config` (print the preset's `VirlConfig` JSON and exit: the
 //! model `benchmarks/encoder_speed_torch.py --config` builds).
 //!
 //! Threads: candle's CPU backend parallelises matrix products (gemm) and a few kernels (softmax,
@@ -21,7 +26,7 @@
 
 use std::time::Instant;
 
-use candle_core::{DType, Device, Tensor};
+use candle_core::{DType, Tensor};
 use candle_nn::VarBuilder;
 
 use virl::{
@@ -66,6 +71,8 @@ struct Args {
     frames_per_video: Option<usize>,
     infer: bool,
     train: bool,
+    plain: bool,
+    device: String,
     print_config: bool,
 }
 
@@ -79,6 +86,8 @@ fn parse_args() -> Result<Args, String> {
         frames_per_video: None,
         infer: true,
         train: true,
+        plain: false,
+        device: "cpu".into(),
         print_config: false,
     };
     let mut it = std::env::args().skip(1);
@@ -103,6 +112,8 @@ fn parse_args() -> Result<Args, String> {
             "--frames-per-video" => a.frames_per_video = Some(number("--frames-per-video")?),
             "--no-infer" => a.infer = false,
             "--no-train" => a.train = false,
+            "--plain" => a.plain = true,
+            "--device" => a.device = value("--device")?,
             "--print-config" => a.print_config = true,
             other => return Err(format!("unknown argument {other}")),
         }
@@ -150,7 +161,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         println!("{}", serde_json::json!({ "config": cfg, "schedule": schedule }));
         return Ok(());
     }
-    let dev = Device::Cpu;
+    let dev = virl::device(&args.device)?;
     let size = cfg.image_size_px;
     let ckpt = Checkpoint::init_seeded(&MethodConfig::Virl(cfg.clone()), &dev, 0)?;
     let model = VirlModel::new(&cfg, VarBuilder::from_varmap(&ckpt.varmap, DType::F32, &dev))?;
@@ -171,6 +182,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 
     let mut out = serde_json::json!({
         "impl": "candle",
+        "device": args.device,
         "preset": args.preset,
         "image_size_px": size,
         "objects": OBJECTS,
@@ -192,13 +204,33 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             GraphBatch::new(&graphs, &dev)
         };
         let graphify_s = time(args.iters, || build(&mut graphify))?;
-        let batch = build(&mut graphify)?;
+        let graphs: Vec<FrameGraph> =
+            scenes.iter().map(|(f, b)| graphify.frame(f, size, size, b)).collect::<virl::Result<_>>()?;
+        // the reward path's model: detached parameters, folded BatchNorm, masked-window ResNet;
+        // without the node cache every node is computed, as torch does
+        let detached = {
+            let data = ckpt.varmap.data().lock().map_err(|_| "poisoned varmap")?;
+            data.iter().map(|(k, v)| Ok((k.clone(), v.as_tensor().detach().copy()?))).collect::<virl::Result<_>>()?
+        };
+        let frozen = VirlModel::new_frozen(&cfg, VarBuilder::from_tensors(detached, DType::F32, &dev))?;
+        let uncached = frozen.clone().without_node_cache();
         let embed_s = time(args.iters, || -> virl::Result<Tensor> {
-            let e = model.encoder().forward(&batch)?;
+            let e = uncached.embed_graphs(&graphs)?;
             e.sum_all()?.to_scalar::<f32>()?; // the values exist
             Ok(e)
         })?;
-        let resnet_s = time(args.iters, || -> virl::Result<Tensor> { model.encoder().node_features(&batch) })?;
+        // with the cache emptied before each call: only copies within the batch are reused
+        // (the goal's node, the same in every frame)
+        let dedup_s = time(args.iters, || -> virl::Result<Tensor> {
+            frozen.clear_node_cache();
+            let e = frozen.embed_graphs(&graphs)?;
+            e.sum_all()?.to_scalar::<f32>()?;
+            Ok(e)
+        })?;
+        let engine = frozen.encoder().resnet_inference()?;
+        let node_images: Vec<&[f32]> =
+            graphs.iter().flat_map(|g| g.node_images.chunks_exact(3 * size * size)).collect();
+        let resnet_s = time(args.iters, || engine.forward(&node_images, size, size))?;
         out["infer"] = serde_json::json!({
             "frames": n,
             "node_images": n * OBJECTS,
@@ -206,9 +238,22 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             "frames_per_s": round(n as f64 / embed_s, 1),
             "node_images_per_s": round((n * OBJECTS) as f64 / embed_s, 1),
             "resnet_s": round(resnet_s, 4),
+            "dedup_embed_s": round(dedup_s, 4),
+            "dedup_frames_per_s": round(n as f64 / dedup_s, 1),
             "graphify_s": round(graphify_s, 4),
             "graphify_frames_per_s": round(n as f64 / graphify_s, 1),
         });
+        if args.plain {
+            // the training path's forward (variables: every op records its inputs)
+            let batch = build(&mut graphify)?;
+            let plain_s = time(args.iters, || -> virl::Result<Tensor> {
+                let e = model.encoder().forward(&batch)?;
+                e.sum_all()?.to_scalar::<f32>()?;
+                Ok(e)
+            })?;
+            out["infer"]["plain_embed_s"] = round(plain_s, 4).into();
+            out["infer"]["plain_frames_per_s"] = round(n as f64 / plain_s, 1).into();
+        }
     }
 
     if args.train {

@@ -53,6 +53,7 @@
 mod atomic_write;
 pub mod data;
 pub mod detection;
+mod device;
 mod error;
 pub mod evaluation;
 pub mod featurize;
@@ -70,6 +71,7 @@ pub use detection::{
     ColourPair, Connectivity, DetectionFailure, FrameStatus, PixelDetector, PixelDetectorConfig, Rgb, TrackedBoxes,
     TrackingDetector, TrackingStats,
 };
+pub use device::{default_device_name, device};
 pub use error::{Result, VirlError};
 pub use evaluation::stats;
 pub use featurize::{frame_tensor, BoxGraph, FrameGraph, GraphBatch, Graphify, MissedDetections};
@@ -80,8 +82,8 @@ pub use methods::{
 };
 pub use nn::{
     interpolate_bilinear, Conv2d, FrozenBatchNorm2d, GraphTransformer, GraphTransformerConfig, InteractionNetwork,
-    InteractionNetworkConfig, ObjectDecoder, ObjectDecoderConfig, ResNet, ResNetConfig, TransformerConv,
-    TransformerConvConfig, UNetDecoder, UNetDecoderConfig,
+    InteractionNetworkConfig, ObjectDecoder, ObjectDecoderConfig, ResNet, ResNetConfig, ResNetInference,
+    TransformerConv, TransformerConvConfig, UNetDecoder, UNetDecoderConfig,
 };
 pub use objectives::{
     sample_tcn_pairs, AlignmentLoss, ClipSampler, LifsConfig, LifsLoss, LossTerms, Objective, ObjectiveConfig,

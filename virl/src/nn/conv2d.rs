@@ -3,21 +3,29 @@
 //!
 //! candle 0.11 differentiates `conv2d` with `conv_transpose2d`, a direct loop on the CPU, which
 //! made a ResNet training step about 9x slower than its forward pass, and it computes the input
-//! gradient even for the input image. This layer lowers the convolution to im2col by shifted,
-//! strided views (`narrow`, `reshape`, `stack`) and one matrix product:
+//! gradient even for the input image. This layer lowers the convolution to im2col and one
+//! matrix product:
 //!
 //! ```text
 //! cols[(ky, kx, c), (n, y, x)] = x_pad[n, c, s*y + ky, s*x + kx]
-//! out = W @ cols   (W: (o, k * k * c)),  reshaped to (n, o, h_out, w_out)
+//! out = W @ cols   (W: (o, k * k * c)),  as (n, o, h_out, w_out)
 //! ```
 //!
-//! whose backward is two matrix products and cheap copies. Parameters are `weight`
-//! `(o, c, k, k)` and optional `bias`, as in candle-nn and torch.
+//! On the CPU (f32) the whole convolution is one custom op (`ConvOp`: im2col, gemm, the output
+//! written in `(n, o, h, w)` order with the bias) whose backward recomputes the columns and
+//! computes `dW = g @ cols^T`, `dx = col2im(W^T @ g)` (skipped for an input without gradient)
+//! and `db`, so the columns and their gradient never become graph tensors. An input without
+//! gradient (the images) takes `WindowedConvOp`, which computes only the outputs whose
+//! receptive field reaches each image's non-zero bounding box (the rest is the bias, exactly).
+//! Elsewhere the columns are built from shifted, strided views (`narrow`, `reshape`, `cat`)
+//! and differentiated by candle. Parameters are `weight (o, c, k, k)` and optional `bias`, as
+//! in candle-nn and torch.
 
-use candle_core::{CpuStorage, CustomOp1, DType, Layout, Module, Shape, Tensor};
+use candle_core::{CpuStorage, CustomOp2, CustomOp3, DType, Layout, Module, Shape, Tensor};
 use candle_nn::VarBuilder;
 
 use crate::error::Result;
+use crate::nn::resnet_inference::{matmul, nonzero_window, Window};
 
 /// A square-kernel 2-D convolution with stride and zero padding.
 #[derive(Debug, Clone)]
@@ -57,6 +65,16 @@ impl Conv2d {
     /// The kernel `(o, c, k, k)`.
     pub fn weight(&self) -> &Tensor {
         &self.weight
+    }
+
+    /// The bias `(o,)`, when there is one.
+    pub fn bias(&self) -> Option<&Tensor> {
+        self.bias.as_ref()
+    }
+
+    /// Stride and zero padding.
+    pub fn stride_padding(&self) -> (usize, usize) {
+        (self.stride, self.padding)
     }
 }
 
@@ -120,26 +138,12 @@ fn f32_slice<'a>(storage: &'a CpuStorage, layout: &Layout, op: &str) -> candle_c
     Ok(&v[a..b])
 }
 
-/// `x (n, c, h, w)` -> `cols (k*k*c, n*oh*ow)` on the CPU; backward is [`Col2Im`].
-struct Im2Col(Im2ColGeom);
-
-/// The adjoint of [`Im2Col`]: scatter-adds columns back onto the input grid.
-struct Col2Im(Im2ColGeom);
-
-impl CustomOp1 for Im2Col {
-    fn name(&self) -> &'static str {
-        "virl-im2col"
-    }
-
-    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
-        let g = self.0;
-        let x = f32_slice(storage, layout, self.name())?;
-        if x.len() != g.n * g.c * g.h * g.w {
-            candle_core::bail!("im2col: input has {} values, expected {:?}", x.len(), g);
-        }
-        let mut cols = vec![0f32; g.cols_len()];
-        let s = g.s;
-        g.for_each_run(|c0, x0, len| {
+impl Im2ColGeom {
+    /// `x (n, c, h, w)` -> `cols (k*k*c, n*oh*ow)`, rows `(ky, kx, c)`, zeros for padding.
+    fn im2col(&self, x: &[f32]) -> Vec<f32> {
+        let mut cols = vec![0f32; self.cols_len()];
+        let s = self.s;
+        self.for_each_run(|c0, x0, len| {
             let dst = &mut cols[c0..c0 + len];
             if s == 1 {
                 dst.copy_from_slice(&x[x0..x0 + len]);
@@ -149,28 +153,14 @@ impl CustomOp1 for Im2Col {
                 }
             }
         });
-        Ok((CpuStorage::F32(cols), Shape::from((g.k * g.k * g.c, g.n * g.oh * g.ow))))
+        cols
     }
 
-    fn bwd(&self, _arg: &Tensor, _res: &Tensor, grad: &Tensor) -> candle_core::Result<Option<Tensor>> {
-        Ok(Some(grad.contiguous()?.apply_op1_no_bwd(&Col2Im(self.0))?))
-    }
-}
-
-impl CustomOp1 for Col2Im {
-    fn name(&self) -> &'static str {
-        "virl-col2im"
-    }
-
-    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
-        let g = self.0;
-        let cols = f32_slice(storage, layout, self.name())?;
-        if cols.len() != g.cols_len() {
-            candle_core::bail!("col2im: {} columns values, expected {:?}", cols.len(), g);
-        }
-        let mut x = vec![0f32; g.n * g.c * g.h * g.w];
-        let s = g.s;
-        g.for_each_run(|c0, x0, len| {
+    /// The adjoint of [`Im2ColGeom::im2col`]: scatter-adds columns back onto the input grid.
+    fn col2im(&self, cols: &[f32]) -> Vec<f32> {
+        let mut x = vec![0f32; self.n * self.c * self.h * self.w];
+        let s = self.s;
+        self.for_each_run(|c0, x0, len| {
             let src = &cols[c0..c0 + len];
             if s == 1 {
                 for (d, v) in x[x0..x0 + len].iter_mut().zip(src) {
@@ -182,7 +172,381 @@ impl CustomOp1 for Col2Im {
                 }
             }
         });
-        Ok((CpuStorage::F32(x), Shape::from((g.n, g.c, g.h, g.w))))
+        x
+    }
+}
+
+/// Runs `f` on the values of a CPU f32 tensor (made contiguous first).
+pub(crate) fn with_values<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> candle_core::Result<R> {
+    let t = t.contiguous()?;
+    let (storage, layout) = t.storage_and_layout();
+    let candle_core::Storage::Cpu(cpu) = &*storage else { candle_core::bail!("CPU tensors only") };
+    Ok(f(f32_slice(cpu, layout, "virl op")?))
+}
+
+/// The whole convolution on the CPU (f32) as one op with arguments `(x, weight[, bias])`:
+/// im2col, one matrix product `W (o, k*k*c) @ cols`, written straight into `(n, o, oh, ow)`
+/// with the bias. Its backward recomputes the columns from `x` and writes
+/// `dW = g @ cols^T`, `dx = col2im(W^T @ g)` (skipped when `x` needs no gradient, as for the
+/// input image) and `db = sum g`, so neither the columns nor their gradient (9x the input of
+/// a 3x3 convolution) become tensors of the graph.
+struct ConvOp(Im2ColGeom);
+
+/// [`ConvOp`] for an input that needs no gradient (the input images): an output position
+/// whose receptive field holds only zeros of its image is the bias, so only each image's
+/// window (the outputs that reach its non-zero bounding box) is computed, in the forward pass
+/// and in `dW` (the columns outside are zero and add nothing). The masked node images of
+/// VIRL are mostly zero, which makes the stem's columns a small fraction of the dense ones.
+struct WindowedConvOp(Im2ColGeom);
+
+impl WindowedConvOp {
+    /// Each image's output window and the columns `(k*k*c, total)` of all windows, rows
+    /// `(ky, kx, c)`, the windows' positions image after image, row-major.
+    fn windows_and_cols(&self, x: &[f32]) -> (Vec<Window>, Vec<f32>) {
+        let Im2ColGeom { n, c, h, w, k, s, p, oh, ow } = self.0;
+        let plane = c * h * w;
+        let windows: Vec<Window> =
+            (0..n).map(|i| nonzero_window(&x[i * plane..(i + 1) * plane], c, h, w).through(k, s, p, oh, ow)).collect();
+        let total: usize = windows.iter().map(Window::area).sum();
+        let mut cols = vec![0f32; k * k * c * total];
+        let mut off = 0;
+        for (i, win) in windows.iter().enumerate() {
+            if win.is_empty() {
+                continue;
+            }
+            let ww = win.x1 - win.x0;
+            for ky in 0..k {
+                for kx in 0..k {
+                    let x_lo = win.x0.max(p.saturating_sub(kx).div_ceil(s));
+                    let x_hi = if w + p > kx { win.x1.min((w + p - kx - 1) / s + 1) } else { 0 };
+                    if x_lo >= x_hi {
+                        continue;
+                    }
+                    for ci in 0..c {
+                        let row = (ky * k + kx) * c + ci;
+                        let src_plane = &x[(i * c + ci) * h * w..(i * c + ci + 1) * h * w];
+                        let dst = &mut cols[row * total + off..row * total + off + win.area()];
+                        for y in win.y0..win.y1 {
+                            let Some(iy) = (s * y + ky).checked_sub(p).filter(|&v| v < h) else { continue };
+                            let src = &src_plane[iy * w..(iy + 1) * w];
+                            let at = (y - win.y0) * ww;
+                            let d = &mut dst[at + x_lo - win.x0..at + x_hi - win.x0];
+                            for (dv, sv) in d.iter_mut().zip(src[s * x_lo + kx - p..].iter().step_by(s)) {
+                                *dv = *sv;
+                            }
+                        }
+                    }
+                }
+            }
+            off += win.area();
+        }
+        (windows, cols)
+    }
+
+    fn fwd(
+        &self,
+        x: &[f32],
+        w: &[f32],
+        w_shape: &Shape,
+        bias: Option<&[f32]>,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let g = self.0;
+        let (o, c, k, _) = w_shape.dims4()?;
+        if x.len() != g.n * g.c * g.h * g.w || c != g.c || k != g.k || bias.is_some_and(|b| b.len() != o) {
+            candle_core::bail!("conv: input of {} values, kernel {w_shape:?}, expected {g:?}", x.len());
+        }
+        let p = g.oh * g.ow;
+        let mut out = vec![0f32; g.n * o * p];
+        if let Some(b) = bias {
+            for (plane, bv) in out.chunks_exact_mut(p).zip(b.iter().cycle()) {
+                plane.fill(*bv);
+            }
+        }
+        let (windows, cols) = self.windows_and_cols(x);
+        let total: usize = windows.iter().map(Window::area).sum();
+        if total > 0 {
+            let kk = k * k * c;
+            let mut prod = vec![0f32; o * total];
+            matmul(o, total, kk, (&ConvOp(g).w_mat(w, o), kk, 1), (&cols, total, 1), &mut prod);
+            let mut off = 0;
+            for (i, win) in windows.iter().enumerate() {
+                let ww = win.x1 - win.x0;
+                for oc in 0..o {
+                    let b = bias.map_or(0.0, |b| b[oc]);
+                    for y in win.y0..win.y1 {
+                        let src = &prod[oc * total + off + (y - win.y0) * ww..oc * total + off + (y - win.y0 + 1) * ww];
+                        let at = (i * o + oc) * p + y * g.ow;
+                        for (d, v) in out[at + win.x0..at + win.x1].iter_mut().zip(src) {
+                            *d = v + b;
+                        }
+                    }
+                }
+                off += win.area();
+            }
+        }
+        Ok((CpuStorage::F32(out), Shape::from((g.n, o, g.oh, g.ow))))
+    }
+
+    /// `(dW, db)`.
+    fn bwd_all(&self, x: &Tensor, w: &Tensor, grad: &Tensor) -> candle_core::Result<(Tensor, Tensor)> {
+        let g = self.0;
+        let (o, c, k, _) = w.dims4()?;
+        let (kk, p) = (k * k * c, g.oh * g.ow);
+        let (windows, cols) = with_values(x, |xv| self.windows_and_cols(xv))?;
+        let total: usize = windows.iter().map(Window::area).sum();
+        // the gradient at the windows' positions, (o, total), and db over every position
+        let (g_win, db) = with_values(grad, |gv| {
+            let mut g_win = vec![0f32; o * total];
+            let mut db = vec![0f32; o];
+            for (plane, d) in gv.chunks_exact(p).zip((0..o).cycle()) {
+                db[d] += plane.iter().sum::<f32>();
+            }
+            let mut off = 0;
+            for (i, win) in windows.iter().enumerate() {
+                let ww = win.x1 - win.x0;
+                for oc in 0..o {
+                    for y in win.y0..win.y1 {
+                        let at = (i * o + oc) * p + y * g.ow;
+                        let dst = oc * total + off + (y - win.y0) * ww;
+                        g_win[dst..dst + ww].copy_from_slice(&gv[at + win.x0..at + win.x1]);
+                    }
+                }
+                off += win.area();
+            }
+            (g_win, db)
+        })?;
+        let mut dw = vec![0f32; o * kk];
+        if total > 0 {
+            // dW_mat (o, kk) = g_win (o, total) @ cols^T (total, kk)
+            let mut dw_mat = vec![0f32; o * kk];
+            matmul(o, kk, total, (&g_win, total, 1), (&cols, 1, total), &mut dw_mat);
+            for oc in 0..o {
+                for ci in 0..c {
+                    for t in 0..k * k {
+                        dw[(oc * c + ci) * k * k + t] = dw_mat[(oc * k * k + t) * c + ci];
+                    }
+                }
+            }
+        }
+        let dev = x.device();
+        Ok((Tensor::from_vec(dw, w.dims(), dev)?, Tensor::from_vec(db, o, dev)?))
+    }
+}
+
+impl CustomOp2 for WindowedConvOp {
+    fn name(&self) -> &'static str {
+        "virl-conv2d-windowed"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let name = CustomOp2::name(self);
+        self.fwd(f32_slice(s1, l1, name)?, f32_slice(s2, l2, name)?, l2.shape(), None)
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
+        let (dw, _) = self.bwd_all(x, w, grad)?;
+        Ok((None, Some(dw)))
+    }
+}
+
+impl CustomOp3 for WindowedConvOp {
+    fn name(&self) -> &'static str {
+        "virl-conv2d-windowed-bias"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let name = CustomOp3::name(self);
+        self.fwd(f32_slice(s1, l1, name)?, f32_slice(s2, l2, name)?, l2.shape(), Some(f32_slice(s3, l3, name)?))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _b: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let (dw, db) = self.bwd_all(x, w, grad)?;
+        Ok((None, Some(dw), Some(db)))
+    }
+}
+
+impl ConvOp {
+    /// The kernel `(o, c, k, k)` as the rows' order: `(o, k*k*c)`.
+    fn w_mat(&self, w: &[f32], o: usize) -> Vec<f32> {
+        let Im2ColGeom { c, k, .. } = self.0;
+        let mut m = vec![0f32; w.len()];
+        for oc in 0..o {
+            for ci in 0..c {
+                for t in 0..k * k {
+                    m[(oc * k * k + t) * c + ci] = w[(oc * c + ci) * k * k + t];
+                }
+            }
+        }
+        m
+    }
+
+    fn fwd(
+        &self,
+        x: &[f32],
+        w: &[f32],
+        w_shape: &Shape,
+        bias: Option<&[f32]>,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let g = self.0;
+        let (o, c, k, _) = w_shape.dims4()?;
+        if x.len() != g.n * g.c * g.h * g.w || c != g.c || k != g.k || bias.is_some_and(|b| b.len() != o) {
+            candle_core::bail!("conv: input of {} values, kernel {w_shape:?}, expected {g:?}", x.len());
+        }
+        let cols = g.im2col(x);
+        let (kk, np, p) = (g.k * g.k * g.c, g.n * g.oh * g.ow, g.oh * g.ow);
+        // (o, n*oh*ow)
+        let mut prod = vec![0f32; o * np];
+        matmul(o, np, kk, (&self.w_mat(w, o), kk, 1), (&cols, np, 1), &mut prod);
+        drop(cols);
+        // (o, n, p) -> (n, o, p), plus the bias
+        let mut out = vec![0f32; o * np];
+        for oc in 0..o {
+            let b = bias.map_or(0.0, |b| b[oc]);
+            for ni in 0..g.n {
+                let src = &prod[oc * np + ni * p..oc * np + (ni + 1) * p];
+                for (d, v) in out[(ni * o + oc) * p..(ni * o + oc + 1) * p].iter_mut().zip(src) {
+                    *d = v + b;
+                }
+            }
+        }
+        Ok((CpuStorage::F32(out), Shape::from((g.n, o, g.oh, g.ow))))
+    }
+
+    /// `(dx, dW, db)`; `dx` only when `x` tracks gradients, `db` only with a bias.
+    fn bwd_all(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        with_bias: bool,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Tensor, Option<Tensor>)> {
+        let g = self.0;
+        let (o, c, k, _) = w.dims4()?;
+        let (kk, np, p) = (k * k * c, g.n * g.oh * g.ow, g.oh * g.ow);
+        // g_t (o, n*p) from grad (n, o, p)
+        let (g_t, db) = with_values(grad, |gv| {
+            let mut g_t = vec![0f32; o * np];
+            let mut db = vec![0f32; o];
+            for ni in 0..g.n {
+                for (oc, d) in db.iter_mut().enumerate() {
+                    let src = &gv[(ni * o + oc) * p..(ni * o + oc + 1) * p];
+                    g_t[oc * np + ni * p..oc * np + (ni + 1) * p].copy_from_slice(src);
+                    *d += src.iter().sum::<f32>();
+                }
+            }
+            (g_t, db)
+        })?;
+        let cols = with_values(x, |xv| g.im2col(xv))?;
+        // dW_mat (o, kk) = g_t (o, np) @ cols^T (np, kk)
+        let mut dw_mat = vec![0f32; o * kk];
+        matmul(o, kk, np, (&g_t, np, 1), (&cols, 1, np), &mut dw_mat);
+        drop(cols);
+        let mut dw = vec![0f32; o * kk];
+        for oc in 0..o {
+            for ci in 0..c {
+                for t in 0..k * k {
+                    dw[(oc * c + ci) * k * k + t] = dw_mat[(oc * k * k + t) * c + ci];
+                }
+            }
+        }
+        let dev = x.device();
+        let dx = if x.track_op() {
+            let w_mat = with_values(w, |wv| self.w_mat(wv, o))?;
+            // dcols (kk, np) = W_mat^T (kk, o) @ g_t (o, np)
+            let mut dcols = vec![0f32; kk * np];
+            matmul(kk, np, o, (&w_mat, 1, kk), (&g_t, np, 1), &mut dcols);
+            Some(Tensor::from_vec(g.col2im(&dcols), (g.n, g.c, g.h, g.w), dev)?)
+        } else {
+            None
+        };
+        let db = if with_bias { Some(Tensor::from_vec(db, o, dev)?) } else { None };
+        Ok((dx, Tensor::from_vec(dw, w.dims(), dev)?, db))
+    }
+}
+
+impl CustomOp2 for ConvOp {
+    fn name(&self) -> &'static str {
+        "virl-conv2d"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let name = CustomOp2::name(self);
+        self.fwd(f32_slice(s1, l1, name)?, f32_slice(s2, l2, name)?, l2.shape(), None)
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
+        let (dx, dw, _) = self.bwd_all(x, w, false, grad)?;
+        Ok((dx, Some(dw)))
+    }
+}
+
+impl CustomOp3 for ConvOp {
+    fn name(&self) -> &'static str {
+        "virl-conv2d-bias"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let name = CustomOp3::name(self);
+        self.fwd(f32_slice(s1, l1, name)?, f32_slice(s2, l2, name)?, l2.shape(), Some(f32_slice(s3, l3, name)?))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _b: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let (dx, dw, db) = self.bwd_all(x, w, true, grad)?;
+        Ok((dx, Some(dw), db))
     }
 }
 
@@ -227,11 +591,19 @@ impl Conv2d {
         }
         let (oh, ow) = ((h + 2 * p - k) / s + 1, (w + 2 * p - k) / s + 1);
         let g = Im2ColGeom { n, c, h, w, k, s, p, oh, ow };
-        let cols = if use_views || !xs.device().is_cpu() || xs.dtype() != DType::F32 {
-            self.cols_by_views(xs, g)?
-        } else {
-            xs.contiguous()?.apply_op1(Im2Col(g))?
-        };
+        let fused = !use_views && xs.device().is_cpu() && xs.dtype() == DType::F32 && self.weight.dtype() == DType::F32;
+        if fused {
+            let (x, w) = (xs.contiguous()?, self.weight.contiguous()?);
+            // an input without gradient (the images): only the windows its non-zeros reach
+            let windowed = !xs.track_op();
+            return match (&self.bias, windowed) {
+                (Some(b), false) => x.apply_op3(&w, &b.contiguous()?, ConvOp(g)),
+                (None, false) => x.apply_op2(&w, ConvOp(g)),
+                (Some(b), true) => x.apply_op3(&w, &b.contiguous()?, WindowedConvOp(g)),
+                (None, true) => x.apply_op2(&w, WindowedConvOp(g)),
+            };
+        }
+        let cols = self.cols_by_views(xs, g)?;
         // the kernel to match the rows: (o, k*k*c)
         let w_mat = self.weight.permute((0, 2, 3, 1))?.reshape((o, k * k * c))?;
         let out = w_mat.matmul(&cols)?; // (o, n*oh*ow)
@@ -275,6 +647,50 @@ mod tests {
             let t = Tensor::from_vec(bumped, x.dims(), x.device()).unwrap();
             let d = loss(&t) - base;
             assert!((d - g[i]).abs() < 1e-3 * g[i].abs().max(1.0), "entry {i}: {d} vs {}", g[i]);
+        }
+    }
+
+    #[test]
+    fn windowed_op_on_masked_inputs_matches_the_view_path_in_values_and_kernel_gradients() {
+        let dev = &Device::Cpu;
+        for (c, o, k, s, p, h, w, bias) in
+            [(3, 4, 7, 2, 3, 13, 10, false), (3, 5, 3, 1, 1, 9, 9, true), (2, 3, 1, 2, 0, 7, 6, true)]
+        {
+            // images zero outside a box: at a corner, one pixel, the whole image, nothing
+            let boxes =
+                [(0, 3, 0, 4), (h / 2, h / 2 + 1, w / 2, w / 2 + 1), (0, h, 0, w), (0, 0, 0, 0), (h - 2, h, 1, w)];
+            let noise = Tensor::rand(0.1f32, 1.0, (boxes.len(), c, h, w), dev).unwrap().flatten_all().unwrap();
+            let mut xv = noise.to_vec1::<f32>().unwrap();
+            for (i, &(r0, r1, c0, c1)) in boxes.iter().enumerate() {
+                for ci in 0..c {
+                    for r in 0..h {
+                        for col in 0..w {
+                            if !((r0..r1).contains(&r) && (c0..c1).contains(&col)) {
+                                xv[((i * c + ci) * h + r) * w + col] = 0.0;
+                            }
+                        }
+                    }
+                }
+            }
+            let x = Tensor::from_vec(xv, (boxes.len(), c, h, w), dev).unwrap(); // no gradient
+            let wt = Var::randn(0f32, 1f32, (o, c, k, k), dev).unwrap();
+            let b = Var::randn(0f32, 1f32, o, dev).unwrap();
+            let conv = Conv2d::from_parts(wt.as_tensor().clone(), bias.then(|| b.as_tensor().clone()), s, p);
+            let got = conv.forward_with(&x, false).unwrap();
+            let want = conv.forward_with(&x, true).unwrap();
+            assert!(max_diff(&got, &want) < 1e-5, "forward {c} {o} {k} {s} {p}");
+            let r = Tensor::randn(0f32, 1f32, got.dims(), dev).unwrap();
+            let ga = (got * &r).unwrap().sum_all().unwrap().backward().unwrap();
+            let gb = (want * &r).unwrap().sum_all().unwrap().backward().unwrap();
+            let mut vars = vec![&wt];
+            if bias {
+                vars.push(&b);
+            }
+            for v in vars {
+                let (a, want) = (ga.get(v).unwrap(), gb.get(v).unwrap());
+                let scale = want.abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap().max(1.0);
+                assert!(max_diff(a, want) <= 1e-5 * scale, "gradient {c} {o} {k} {s} {p}: {}", max_diff(a, want));
+            }
         }
     }
 

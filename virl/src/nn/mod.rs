@@ -11,9 +11,11 @@ mod interaction_network;
 mod interpolate_bilinear;
 mod object_decoder;
 mod resnet;
+mod resnet_inference;
 mod transformer_conv;
 mod unet_decoder;
 
+pub(crate) use conv2d::with_values;
 pub use conv2d::Conv2d;
 pub use frozen_batch_norm::FrozenBatchNorm2d;
 pub use graph_transformer::{GraphTransformer, GraphTransformerConfig};
@@ -21,5 +23,6 @@ pub use interaction_network::{InteractionNetwork, InteractionNetworkConfig};
 pub use interpolate_bilinear::interpolate_bilinear;
 pub use object_decoder::{ObjectDecoder, ObjectDecoderConfig};
 pub use resnet::{ResNet, ResNetConfig};
+pub use resnet_inference::ResNetInference;
 pub use transformer_conv::{TransformerConv, TransformerConvConfig};
 pub use unet_decoder::{UNetDecoder, UNetDecoderConfig};

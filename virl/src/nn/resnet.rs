@@ -94,12 +94,12 @@ fn conv(c_in: usize, c_out: usize, k: usize, stride: usize, vb: VarBuilder) -> R
 /// torchvision's `BasicBlock`: two 3x3 convolutions and a residual, with an optional
 /// 1x1 strided `downsample` (keys `downsample.0`, `downsample.1`).
 #[derive(Debug, Clone)]
-struct BasicBlock {
-    conv1: Conv2d,
-    bn1: FrozenBatchNorm2d,
-    conv2: Conv2d,
-    bn2: FrozenBatchNorm2d,
-    downsample: Option<(Conv2d, FrozenBatchNorm2d)>,
+pub(crate) struct BasicBlock {
+    pub(crate) conv1: Conv2d,
+    pub(crate) bn1: FrozenBatchNorm2d,
+    pub(crate) conv2: Conv2d,
+    pub(crate) bn2: FrozenBatchNorm2d,
+    pub(crate) downsample: Option<(Conv2d, FrozenBatchNorm2d)>,
 }
 
 impl BasicBlock {
@@ -123,13 +123,13 @@ impl BasicBlock {
 
 impl Module for BasicBlock {
     fn forward(&self, xs: &Tensor) -> candle_core::Result<Tensor> {
-        let out = self.bn1.forward(&self.conv1.forward(xs)?)?.relu()?;
-        let out = self.bn2.forward(&self.conv2.forward(&out)?)?;
+        let out = self.bn1.forward_act(&self.conv1.forward(xs)?, None, true)?;
         let identity = match &self.downsample {
             Some((conv, bn)) => bn.forward(&conv.forward(xs)?)?,
             None => xs.clone(),
         };
-        (out + identity)?.relu()
+        // relu(bn2(conv2(out)) + identity), fused
+        self.bn2.forward_act(&self.conv2.forward(&out)?, Some(&identity), true)
     }
 }
 
@@ -248,10 +248,10 @@ fn max_pool_by_views(xs: &Tensor) -> candle_core::Result<Tensor> {
 /// `(n, feature_dim)`: global-average-pooled features, or `fc` logits when configured.
 #[derive(Debug, Clone)]
 pub struct ResNet {
-    conv1: Conv2d,
-    bn1: FrozenBatchNorm2d,
-    layers: Vec<Vec<BasicBlock>>,
-    fc: Option<Linear>,
+    pub(crate) conv1: Conv2d,
+    pub(crate) bn1: FrozenBatchNorm2d,
+    pub(crate) layers: Vec<Vec<BasicBlock>>,
+    pub(crate) fc: Option<Linear>,
 }
 
 impl ResNet {
@@ -283,7 +283,7 @@ impl ResNet {
     /// The stem: `(n, 3, h, w)` -> conv 7x7/2, BN, ReLU -> `(n, c0, h/2, w/2)` -> max pool 3x3/2
     /// -> `(n, c0, h/4, w/4)` (sizes rounded up).
     fn stem(&self, xs: &Tensor) -> candle_core::Result<Tensor> {
-        max_pool_3x3_s2_p1(&self.bn1.forward(&self.conv1.forward(xs)?)?.relu()?)
+        max_pool_3x3_s2_p1(&self.bn1.forward_act(&self.conv1.forward(xs)?, None, true)?)
     }
 
     /// Global average pool and optional `fc` of the last stage's output: `(n, c, h', w')` ->
