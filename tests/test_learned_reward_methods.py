@@ -108,3 +108,16 @@ def test_pretraining_reports_progress_and_refuses_a_folder_being_written(demos: 
                             valid_fraction=0.34, size=32, seed=1, progress=False)  # fmt: skip
     # Released: the run goes on.
     assert virl.jobs.pretrain(**tiny, steps=4, progress=False)["steps"] == 4
+
+
+def test_the_learned_reward_takes_a_device_and_names_a_missing_backend() -> None:
+    env = gym.make("VIRL-SweepToGoal-1debris", reward="virl", embodiment="gripper", device="cpu")
+    env.reset(seed=0)
+    _, reward, *_ = env.step(env.action_space.sample())
+    assert np.isfinite(reward)
+    env.close()
+    # This wheel is built without candle's CUDA backend: asking for it says which feature is missing.
+    with pytest.raises(virl.VirlError, match="cuda"):
+        virl.RewardModel("builtin:gripper", device="cuda")
+    with pytest.raises(virl.VirlError, match="device"):
+        virl.RewardModel("builtin:gripper", device="tpu")

@@ -67,20 +67,23 @@ fn read_boxes(d: &Bound<'_, PyAny>, k: usize) -> VirlResult<Vec<ObjectBox>> {
 impl PyRewardModel {
     /// Loads `encoder` (a folder with `encoder.safetensors` and `reward.json`, or
     /// `builtin:NAME`), with missed-detection injection `missed_detection_p` drawn from `seed`;
-    /// `method` refuses an encoder of another method.
+    /// `method` refuses an encoder of another method; `device` is candle's device for the model
+    /// (`"cpu"`, `"cuda"`, `"cuda:1"`, `"metal"`; a GPU needs virl built with that feature).
     #[new]
-    #[pyo3(signature = (encoder, missed_detection_p=0.0, seed=0, method=None))]
+    #[pyo3(signature = (encoder, missed_detection_p=0.0, seed=0, method=None, device="cpu"))]
     fn new(
         py: Python<'_>,
         encoder: &str,
         missed_detection_p: f64,
         seed: u64,
         method: Option<&str>,
+        device: &str,
     ) -> VirlResult<Self> {
         let method: Option<MethodName> = method.map(str::parse).transpose()?;
+        let device = virl::device(device)?;
         let mut model = py.detach(|| match method {
-            Some(m) => RewardModel::open_method(encoder, m),
-            None => RewardModel::open(encoder),
+            Some(m) => RewardModel::open_method_on(encoder, m, &device),
+            None => RewardModel::open_on(encoder, &device),
         })?;
         model.set_missed_detection(missed_detection_p, seed)?;
         Ok(Self { inner: Arc::new(Mutex::new(EnvReward::new(model))), source: encoder.to_string() })

@@ -63,10 +63,16 @@ def rollout(spec_json: str) -> str: ...
 class RewardModel:
     """A learned reward: an encoder folder of any method or ``builtin:NAME``, shared by the envs
     it is attached to. ``method`` (``"virl"``, ``"xirl"``, ...) refuses a folder of another method.
-    ``boxes`` are dicts as ``Env.object_boxes()`` returns."""
+    ``boxes`` are dicts as ``Env.object_boxes()`` returns. ``device``: candle's device for the
+    model (``"cpu"``, ``"cuda"``, ``"cuda:1"``, ``"metal"``; a GPU needs virl built with it)."""
 
     def __new__(
-        cls, encoder: str, missed_detection_p: float = 0.0, seed: int = 0, method: str | None = None
+        cls,
+        encoder: str,
+        missed_detection_p: float = 0.0,
+        seed: int = 0,
+        method: str | None = None,
+        device: str = "cpu",
     ) -> RewardModel: ...
     def rewards(self, frames: NDArray[np.uint8], boxes: list[dict[str, Any]]) -> NDArray[np.float32]: ...
     def embed(self, frames: NDArray[np.uint8], boxes: list[dict[str, Any]]) -> NDArray[np.float32]: ...

@@ -60,7 +60,11 @@ def native_config(kwargs: dict[str, Any]) -> _native.EnvConfig:
 
 
 def reward_model(
-    config: _native.EnvConfig, reward: str | None, encoder: str | None, missed_detection_p: float
+    config: _native.EnvConfig,
+    reward: str | None,
+    encoder: str | None,
+    missed_detection_p: float,
+    device: str = "cpu",
 ) -> _native.RewardModel | None:
     """The learned reward for ``reward="virl"`` or ``"learned"``: ``encoder`` (a folder or
     ``builtin:NAME``), by default the built-in (VIRL) encoder that never saw this embodiment; None
@@ -72,7 +76,8 @@ def reward_model(
             )
         return None
     method = LEARNED_REWARDS[reward]
-    return _native.RewardModel(encoder or f"builtin:{config.embodiment}", missed_detection_p, method=method)
+    spec = encoder or f"builtin:{config.embodiment}"
+    return _native.RewardModel(spec, missed_detection_p, method=method, device=device)
 
 
 class SweepToGoalEnv(gym.Env[ObsType, np.ndarray], EzPickle):
@@ -99,6 +104,8 @@ class SweepToGoalEnv(gym.Env[ObsType, np.ndarray], EzPickle):
             VIRL encoder that never saw this embodiment (cross-embodiment, as in the paper).
         missed_detection_p: with a learned reward, the chance that each object's crop is zeroed
             (the paper's missed-detection ablation).
+        device: with a learned reward, candle's device for its encoder (``"cpu"``, ``"cuda"``,
+            ``"cuda:1"``, ``"metal"``; a GPU needs virl built with that cargo feature).
 
     ``info`` always carries ``eval_score`` (fraction of counted debris entirely in the goal) and
     ``is_success`` (score 1), and with a learned reward after a step ``env_reward``. Pickling
@@ -127,6 +134,7 @@ class SweepToGoalEnv(gym.Env[ObsType, np.ndarray], EzPickle):
         with_boxes: bool = False,
         encoder: str | None = None,
         missed_detection_p: float = 0.0,
+        device: str = "cpu",
     ) -> None:
         kwargs = dict(locals())
         kwargs.pop("self")
@@ -135,7 +143,7 @@ class SweepToGoalEnv(gym.Env[ObsType, np.ndarray], EzPickle):
         check_render_mode(render_mode)
         self.config = native_config(kwargs)
         self.native = _native.Env(self.config, frame_size)
-        self.reward_model = reward_model(self.config, reward, encoder, missed_detection_p)
+        self.reward_model = reward_model(self.config, reward, encoder, missed_detection_p, device)
         self.native.set_reward_model(self.reward_model)
         self.native_spec = self.native.spec
         self.render_mode = render_mode

@@ -91,6 +91,7 @@ class SweepToGoalVecEnv(VectorEnv[ObsType, np.ndarray, np.ndarray], EzPickle):
         autoreset_mode: AutoresetMode | str = AutoresetMode.DISABLED,
         encoder: str | None = None,
         missed_detection_p: float = 0.0,
+        device: str = "cpu",
     ) -> None:
         kwargs = dict(locals())
         kwargs.pop("self")
@@ -100,7 +101,7 @@ class SweepToGoalVecEnv(VectorEnv[ObsType, np.ndarray, np.ndarray], EzPickle):
         self.autoreset_mode = _autoreset_mode(autoreset_mode)
         self.config = native_config(kwargs)
         self.native = _native.VecEnv(self.config, num_envs, 0, frame_size, self.observation != "state")
-        self.reward_model = reward_model(self.config, reward, encoder, missed_detection_p)
+        self.reward_model = reward_model(self.config, reward, encoder, missed_detection_p, device)
         self.native.set_reward_model(self.reward_model)
         self.native_spec = self.native.spec
         self.num_envs = num_envs

@@ -179,7 +179,12 @@ impl RewardModel {
     /// [`RewardModel::open`], refusing an encoder of another method than `method` with an
     /// [`VirlError::Encoder`] that names both.
     pub fn open_method(spec: &str, method: MethodName) -> Result<Self> {
-        let model = Self::open(spec)?;
+        Self::open_method_on(spec, method, &Device::Cpu)
+    }
+
+    /// [`RewardModel::open_method`] with the parameters on `device`.
+    pub fn open_method_on(spec: &str, method: MethodName, device: &Device) -> Result<Self> {
+        let model = Self::open_on(spec, device)?;
         if model.method() != method {
             return Err(VirlError::Encoder(format!(
                 "{spec} holds a {} encoder, not {method} (use the learned reward of any method for it)",
