@@ -110,7 +110,9 @@ def _plot(
     except ImportError:
         return False
     embs = sorted(curves)
-    fig, axes = plt.subplots(1, len(embs), figsize=(4.2 * len(embs), 3.6), squeeze=False, sharey=True)
+    fig, axes = plt.subplots(
+        1, len(embs), figsize=(max(6.4, 4.2 * len(embs)), 4.4), squeeze=False, sharey=True
+    )
     for ax, emb in zip(axes[0], embs, strict=True):
         for row, runs in sorted(curves[emb].items(), key=lambda kv: (kv[0] in REFERENCES, kv[0])):
             n = min(len(r) for r in runs)
@@ -130,9 +132,10 @@ def _plot(
         ax.set(title=f"held out: {emb}", xlabel="env steps (thousands)", ylim=(-0.02, 1.02))
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("eval score")
-    axes[0][-1].legend(fontsize=7, loc="upper left")
-    fig.suptitle(title)
-    fig.tight_layout()
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=7, loc="lower center", ncol=4, frameon=False)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout(rect=(0, 0.14, 1, 1))
     tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}.png")
     fig.savefig(tmp, dpi=110)
     plt.close(fig)
@@ -215,7 +218,7 @@ def write_report(root: str | os.PathLike[str]) -> Path:
     for panel in sorted(curves):
         rand = {e: statistics.fmean(v) for e, v in randoms[panel].items() if v}
         path = out / f"{panel}.png"
-        if _plot(path, f"{panel}: SAC eval score on the held-out embodiment", curves[panel], rand):
+        if _plot(path, f"{panel}: SAC on the held-out embodiment", curves[panel], rand):
             figures.append(path.name)
 
     # Reward-quality table: method x (task, embodiment), Spearman and partial-progress tau.
@@ -257,9 +260,17 @@ def write_report(root: str | os.PathLike[str]) -> Path:
         f"Folder: `{root}`; budgets run here: {', '.join(grid.get('budgets', []))}.",
         "",
     ]
-    n_stages = len(grid["stages"])
-    n_missing = len(missing & set(grid["stages"]))
-    summary.append(f"Stages: {n_stages} in the grid, {n_stages - n_missing} done.")
+    # The stages the cells read, and what those depend on (grid.json also keeps stages of
+    # earlier grids in this folder that no cell reads any more).
+    needed: set[str] = set()
+    todo = [sid for c in cells for sid in c["stages"].values()]
+    while todo:
+        sid = todo.pop()
+        if sid not in needed:
+            needed.add(sid)
+            todo.extend(grid["stages"].get(sid, {}).get("deps", []))
+    n_missing = sum(_result(root, sid) is None for sid in needed)
+    summary.append(f"Stages: {len(needed)} in the grid, {len(needed) - n_missing} done.")
     if missing:
         summary.append(
             f"Not done (yet, or failed: see `bench.log`): {len(missing)} stages; "
