@@ -80,6 +80,13 @@ def test_expansion_shares_stages_and_marks_fixed_count_methods() -> None:
     assert {i for i in a if i.startswith("demos/")} == {i for i in b if i.startswith("demos/")}
     assert {i for i in a if i.startswith("pretrain/")}.isdisjoint(b)
     assert {i for i in a if "/env-" in i} == {i for i in b if "/env-" in i}  # references untouched
+    # Embodiments as the simulator spells them; the long stick is not in Task II.
+    spelled = expand(
+        grid, budget="smoke", tasks=["same-shape"], methods=["xirl"], embodiments=["LongStick", "gripper"]
+    )
+    assert {c.embodiment for c in spelled.cells} == {"gripper"}
+    with pytest.raises(ConfigError, match="unknown embodiments"):
+        expand(grid, budget="smoke", embodiments=["octopus"])
     with pytest.raises(ConfigError, match="unknown tasks"):
         expand(grid, budget="smoke", tasks=["nope"])
     with pytest.raises(ConfigError, match="unknown budget"):

@@ -135,7 +135,13 @@ def expand(
     b = grid["budgets"][budget]
     task_names = _pick(tasks, list(grid["tasks"]), "tasks")
     method_names = _pick(methods, list(grid["methods"]), "methods")
-    wanted = [_key(e) for e in _pick(embodiments, EMBODIMENTS, "embodiments")] if embodiments else None
+    wanted = None
+    if embodiments:
+        # Spelled as the simulator takes them: case, "-" and "_" do not matter.
+        unknown = [e for e in embodiments if _key(e) not in {_key(k) for k in EMBODIMENTS}]
+        if unknown:
+            raise ConfigError(f"unknown embodiments {unknown}; known: {', '.join(EMBODIMENTS)}")
+        wanted = [_key(e) for e in embodiments]
     threads = int(b.get("threads", 1))
     resources = {"cpus": float(threads), "gpus": float(b.get("gpus", 0.0))}
     # The budget's `device` (default cpu) is where SAC's torch side runs and, when not the CPU,
