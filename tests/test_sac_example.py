@@ -142,3 +142,13 @@ def test_the_torch_device_is_checked_before_a_run_starts() -> None:
     if not torch.cuda.is_available():
         with pytest.raises(ConfigError, match="no CUDA device"):
             torch_device({"device": "cuda"})
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")
+def test_virl_rl_train_stays_the_function_once_the_loop_is_imported() -> None:
+    import inspect
+
+    import virl.rl
+    import virl.rl.loop
+
+    assert inspect.isfunction(virl.rl.train) and inspect.isfunction(virl.rl.loop.train)

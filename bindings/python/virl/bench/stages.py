@@ -122,7 +122,7 @@ def _quality(cfg: dict[str, Any], folder: Path, root: Path, log: IO[str]) -> dic
 
 
 def _sac(cfg: dict[str, Any], folder: Path, root: Path, log: IO[str]) -> dict[str, Any]:
-    from virl.rl.train import train
+    from virl.rl.loop import train
 
     sac = json.loads(json.dumps(cfg["sac"]))
     if cfg.get("encoder"):

@@ -9,7 +9,7 @@ SAC with the env's dense or sparse reward or a learned one, configured as data.
 
 - :mod:`virl.rl.config`: the config (OmegaConf; presets ``cpu`` and ``paper``), overrides;
 - :mod:`virl.rl.factories`: env, collector, replay buffer, agent, loss, optimisers (TorchRL);
-- :mod:`virl.rl.train`: the loop, evaluation, checkpoints, ``results.json``;
+- :mod:`virl.rl.loop`: the training loop (:func:`train`), evaluation, checkpoints, ``results.json``;
 - :mod:`virl.rl.metrics`: CSV / TensorBoard rows, progress bar, the run's plot;
 - :mod:`virl.rl.random_policy`: the random-policy reference;
 - ``python -m virl.rl``: the command line (:mod:`virl.rl.cli`).
@@ -27,7 +27,7 @@ __all__ = ["DEFAULT_CONFIG", "compose", "load_config", "presets", "train"]
 
 
 def train(*args: Any, **kwargs: Any) -> dict[str, Any]:
-    """:func:`virl.rl.train.train` (imports torch and TorchRL on first use)."""
-    from virl.rl.train import train as _train
+    """:func:`virl.rl.loop.train` (imports torch and TorchRL on first use)."""
+    from virl.rl.loop import train as _train
 
     return _train(*args, **kwargs)

@@ -96,7 +96,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = parse_args(argv)
     try:
         cfg = config_from_args(args)
-        from virl.rl.train import train
+        from virl.rl.loop import train
 
         results = train(cfg, args.out, resume=args.resume, progress=not args.no_progress)
     except VirlError as e:
