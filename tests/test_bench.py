@@ -19,6 +19,7 @@ pytest.importorskip("omegaconf")
 
 from safetensors.numpy import load_file
 
+from virl.bench.cli import only
 from virl.bench.grid import expand, load_grid
 from virl.errors import ConfigError
 
@@ -87,6 +88,13 @@ def test_expansion_shares_stages_and_marks_fixed_count_methods() -> None:
     assert {c.embodiment for c in spelled.cells} == {"gripper"}
     with pytest.raises(ConfigError, match="unknown embodiments"):
         expand(grid, budget="smoke", embodiments=["octopus"])
+    # --only quality: the reward-quality stages and what they need, no SAC.
+    q = only(plan, ["quality"])
+    assert {s.kind for s in q.stages} == {"demos", "pretrain", "quality"}
+    assert all("sac" not in c.stages and "random" not in c.stages for c in q.cells)
+    assert len(q.stages) == len([s for s in plan.stages if s.kind in ("demos", "pretrain", "quality")])
+    with pytest.raises(ConfigError, match="unknown stage kinds"):
+        only(plan, ["train"])
     with pytest.raises(ConfigError, match="unknown tasks"):
         expand(grid, budget="smoke", tasks=["nope"])
     with pytest.raises(ConfigError, match="unknown budget"):

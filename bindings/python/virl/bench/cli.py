@@ -22,9 +22,9 @@ from pathlib import Path
 from typing import Any
 
 from virl.bench.executors import Event, LocalExecutor, RayExecutor
-from virl.bench.grid import EMBODIMENTS, expand, load_grid
+from virl.bench.grid import EMBODIMENTS, Cell, Plan, expand, load_grid
 from virl.bench.store import Stage, read_json, write_json_atomic
-from virl.errors import VirlError
+from virl.errors import ConfigError, VirlError
 from virl.folder_lock import FolderLock
 
 __all__ = ["main", "run"]
@@ -54,6 +54,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     r.add_argument("--ray-address", help="a running Ray cluster (default: start a local Ray instance)")
     r.add_argument("--jobs", type=int, help="parallel stages (default: CPU cores / the budget's threads)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar (the stage lines stay)")
+    r.add_argument(
+        "--only",
+        help="run only these stage kinds and what they need, e.g. quality (the reward-quality table "
+        "without SAC); kinds: demos, pretrain, quality, sac, random",
+    )
     r.add_argument("--dry-run", action="store_true", help="list the stages and their status, run nothing")
     rep = sub.add_parser("report", help="write the CSVs, figures and summary of a benchmark folder")
     rep.add_argument("out", type=Path)
@@ -110,11 +115,43 @@ def _merge_cells(root: Path, new: list[dict[str, Any]], stages: list[Stage], bud
     old = read_json(path) if path.is_file() else {"cells": [], "stages": {}, "budgets": []}
     key = lambda c: (c["task"], c["method"], c["embodiment"], c["seed"], c["missed_detection_p"])  # noqa: E731
     cells = {key(c): c for c in old["cells"]}
-    cells.update({key(c): c for c in new})
+    for c in new:
+        # A cell keeps the stages of earlier runs that this run does not name (`--only`).
+        prev = cells.get(key(c), {"stages": {}})
+        cells[key(c)] = {**c, "stages": {**prev["stages"], **c["stages"]}}
     all_stages = dict(old["stages"])
     all_stages.update({s.id: s.to_dict() for s in stages})
     budgets = sorted(set(old.get("budgets", [])) | {budget})
     write_json_atomic(path, {"cells": list(cells.values()), "stages": all_stages, "budgets": budgets})
+
+
+def only(plan: Plan, kinds: list[str]) -> Plan:
+    """The plan's stages of ``kinds`` and the stages they depend on; each cell keeps the stages
+    that remain."""
+    known = ("demos", "pretrain", "quality", "sac", "random")
+    bad = [k for k in kinds if k not in known]
+    if bad:
+        raise ConfigError(f"--only: unknown stage kinds {bad}; known: {', '.join(known)}")
+    by_id = {s.id: s for s in plan.stages}
+    keep: set[str] = set()
+    todo = [s.id for s in plan.stages if s.kind in kinds]
+    while todo:
+        sid = todo.pop()
+        if sid not in keep:
+            keep.add(sid)
+            todo.extend(by_id[sid].deps)
+    cells = [
+        Cell(
+            c.task,
+            c.method,
+            c.embodiment,
+            c.seed,
+            c.missed_detection_p,
+            {k: v for k, v in c.stages.items() if v in keep},
+        )
+        for c in plan.cells
+    ]
+    return Plan([s for s in plan.stages if s.id in keep], [c for c in cells if c.stages], plan.budget)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -127,6 +164,8 @@ def run(args: argparse.Namespace) -> int:
         embodiments=_csv(args.embodiments),
         seeds=args.seeds,
     )
+    if args.only:
+        plan = only(plan, _csv(args.only) or [])
     root: Path = args.out
     root.mkdir(parents=True, exist_ok=True)
     threads = int(grid["budgets"][args.budget].get("threads", 1))
