@@ -108,17 +108,20 @@ class _Progress:
         self.log.close()
 
 
+def _cell_key(c: dict[str, Any]) -> tuple[Any, ...]:
+    return (c["task"], c["method"], c["embodiment"], c["seed"], c["missed_detection_p"])
+
+
 def _merge_cells(root: Path, new: list[dict[str, Any]], stages: list[Stage], budget: str) -> None:
     """``grid.json``: every cell and stage any run put in this folder (a later run with another
     grid adds to it), so the report covers the folder."""
     path = root / "grid.json"
     old = read_json(path) if path.is_file() else {"cells": [], "stages": {}, "budgets": []}
-    key = lambda c: (c["task"], c["method"], c["embodiment"], c["seed"], c["missed_detection_p"])  # noqa: E731
-    cells = {key(c): c for c in old["cells"]}
+    cells = {_cell_key(c): c for c in old["cells"]}
     for c in new:
         # A cell keeps the stages of earlier runs that this run does not name (`--only`).
-        prev = cells.get(key(c), {"stages": {}})
-        cells[key(c)] = {**c, "stages": {**prev["stages"], **c["stages"]}}
+        prev = cells.get(_cell_key(c), {"stages": {}})
+        cells[_cell_key(c)] = {**c, "stages": {**prev["stages"], **c["stages"]}}
     all_stages = dict(old["stages"])
     all_stages.update({s.id: s.to_dict() for s in stages})
     budgets = sorted(set(old.get("budgets", [])) | {budget})

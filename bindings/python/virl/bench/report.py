@@ -24,6 +24,7 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
+from virl.atomic_write import atomic_path, write_text_atomic
 from virl.bench.store import read_json
 
 __all__ = ["write_report"]
@@ -44,19 +45,11 @@ QUALITY_FIELDS = (
 
 
 def _write_csv(path: Path, fields: Sequence[str], rows: Iterable[dict[str, Any]]) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with tmp.open("w", newline="") as f:
+    with atomic_path(path) as tmp, tmp.open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(fields))
         w.writeheader()
         for r in rows:
             w.writerow({k: r.get(k, "") for k in fields})
-    os.replace(tmp, path)
-
-
-def _write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def _result(root: Path, stage_id: str | None) -> dict[str, Any] | None:
@@ -136,10 +129,9 @@ def _plot(
     fig.legend(handles, labels, fontsize=7, loc="lower center", ncol=4, frameon=False)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout(rect=(0, 0.14, 1, 1))
-    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}.png")
-    fig.savefig(tmp, dpi=110)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
-    os.replace(tmp, path)
     return True
 
 
@@ -251,7 +243,7 @@ def write_report(root: str | os.PathLike[str]) -> Path:
         for m in methods:
             lines.append(f"| {m} | " + " | ".join(quality_cell(q_by[(panel, m, e)]) for e in embs) + " |")
         lines.append("")
-    _write_text(out / "reward_quality.md", "\n".join(lines))
+    write_text_atomic(out / "reward_quality.md", "\n".join(lines))
 
     # Final eval scores: rows x embodiments, per panel, with the fraction of the env reward's score.
     summary = [
@@ -305,5 +297,5 @@ def write_report(root: str | os.PathLike[str]) -> Path:
         "",
     ]
     path = out / "summary.md"
-    _write_text(path, "\n".join(summary))
+    write_text_atomic(path, "\n".join(summary))
     return path

@@ -7,7 +7,7 @@ error and re-raises; the next run retries the stage, resuming from what it had w
 from __future__ import annotations
 
 import contextlib
-import json
+import copy
 import os
 import sys
 import time
@@ -124,7 +124,7 @@ def _quality(cfg: dict[str, Any], folder: Path, root: Path, log: IO[str]) -> dic
 def _sac(cfg: dict[str, Any], folder: Path, root: Path, log: IO[str]) -> dict[str, Any]:
     from virl.rl.loop import train
 
-    sac = json.loads(json.dumps(cfg["sac"]))
+    sac = copy.deepcopy(cfg["sac"])
     if cfg.get("encoder"):
         sac["env"]["encoder"] = str(root / cfg["encoder"] / "encoder")
     results = train(sac, folder / "run", resume=True, progress=False, command="virl-bench")

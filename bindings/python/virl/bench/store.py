@@ -14,12 +14,14 @@ Re-running a grid skips stages with ``result.json`` and resumes the others from 
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from virl.atomic_write import write_text_atomic
 
 __all__ = ["HASH_LEN", "Stage", "config_hash", "read_json", "write_json_atomic"]
 
@@ -38,10 +40,8 @@ def config_hash(config: dict[str, Any]) -> str:
 
 
 def write_json_atomic(path: Path, value: Any) -> None:
-    """A temporary file in the same folder, then ``os.replace``: never half a file."""
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(json.dumps(value, indent=1, sort_keys=True) + "\n")
-    os.replace(tmp, path)
+    """``value`` as JSON into ``path``, atomically."""
+    write_text_atomic(path, json.dumps(value, indent=1, sort_keys=True) + "\n")
 
 
 def read_json(path: Path) -> Any:
@@ -61,11 +61,11 @@ class Stage:
     deps: tuple[str, ...] = ()
     resources: dict[str, float] = field(default_factory=dict)
 
-    @property
+    @functools.cached_property
     def hash(self) -> str:
         return config_hash({"kind": self.kind, **self.config})
 
-    @property
+    @functools.cached_property
     def id(self) -> str:
         return f"{self.kind}/{self.label}-{self.hash}"
 

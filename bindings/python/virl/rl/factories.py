@@ -60,8 +60,6 @@ def env_kwargs(cfg: Config, learned_reward: bool = True) -> dict[str, Any]:
         kwargs["reward"] = reward
         if reward in ("learned", "virl") and env_cfg.get("encoder"):
             kwargs["encoder"] = env_cfg["encoder"]
-    elif not learned_reward:
-        kwargs.pop("missed_detection_p", None)  # only a learned reward takes it
     return kwargs
 
 

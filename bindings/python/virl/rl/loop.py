@@ -34,6 +34,7 @@ from tensordict import TensorDictBase
 from torchrl.envs import EnvBase, ExplorationType, set_exploration_type
 from torchrl.modules import ProbabilisticActor
 
+from virl.atomic_write import atomic_path, write_text_atomic
 from virl.errors import InputError
 from virl.folder_lock import FolderLock
 from virl.rl.config import Config
@@ -72,16 +73,9 @@ def set_rng_state(state: dict[str, Any]) -> None:
 
 
 def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
-    """``torch.save`` to a temporary file in the same folder, then ``os.replace`` (atomic)."""
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(payload, tmp)
-    os.replace(tmp, path)
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    """``torch.save``, atomically."""
+    with atomic_path(path) as tmp:
+        torch.save(payload, tmp)
 
 
 def evaluate(eval_env: EnvBase, actor: ProbabilisticActor, seed: int, steps: int) -> dict[str, float]:

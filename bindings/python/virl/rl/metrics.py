@@ -5,12 +5,13 @@ from __future__ import annotations
 
 import csv
 import math
-import os
 import sys
 import time
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
+
+from virl.atomic_write import atomic_path
 
 CSV_FIELDS = (
     "env_steps",
@@ -129,10 +130,9 @@ def save_plot(rows: list[dict[str, Any]], path: Path, title: str) -> bool:
     ax.grid(alpha=0.3)
     ax.legend(loc="lower right")
     fig.tight_layout()
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=120)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=120)
     plt.close(fig)
-    os.replace(tmp, path)
     return True
 
 
