@@ -9,13 +9,13 @@ echo "== python: venv and pinned dependencies"
 if [ ! -x "$VENV/bin/python" ]; then
     "$PYTHON" -m venv "$VENV"
 fi
-"$VENV/bin/python" -m pip install --quiet --disable-pip-version-check -r requirements-test.txt
+"$VENV/bin/python" -m pip install --quiet --no-cache-dir --disable-pip-version-check -r requirements-test.txt
 
 build_wheel() {
     echo "== python: build and install the wheel (release)"
     local wheels
     wheels="$(mktemp -d)"
     "$VENV/bin/maturin" build --release --locked --quiet --out "$wheels" --interpreter "$VENV/bin/python"
-    "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check --force-reinstall --no-deps "$wheels"/virl-*.whl
+    "$VENV/bin/python" -m pip install --quiet --no-cache-dir --disable-pip-version-check --force-reinstall --no-deps "$wheels"/virl-*.whl
     rm -rf "$wheels"
 }
