@@ -33,6 +33,7 @@ from torchrl.objectives import CrossQLoss, LossModule, SACLoss, SoftUpdate
 
 import virl  # noqa: F401  (registers the VIRL-SweepToGoal-* ids)
 from virl.errors import ConfigError
+from virl.rl.sort_debris import SortDebris
 
 Config = dict[str, Any]
 
@@ -93,14 +94,22 @@ def env_maker(cfg: Config, num_envs: int, learned_reward: bool = True) -> GymWra
 
 
 def apply_env_transforms(
-    env: EnvBase, frame_stack: int, reward_scale: float = 1.0, reward_loc: float = 0.0
+    env: GymWrapper,
+    frame_stack: int,
+    reward_scale: float = 1.0,
+    reward_loc: float = 0.0,
+    sort: bool = False,
 ) -> TransformedEnv:
     """Step counter, float32, episode return (of the env's reward), the reward the learner sees,
-    ``reward * reward_scale + reward_loc`` (training env only), and XIRL's 3-frame stack of the
+    ``reward * reward_scale + reward_loc`` (training env only), the debris slots sorted by
+    distance to the goal (``sort``, :mod:`virl.rl.sort_debris`) and XIRL's 3-frame stack of the
     state vector (at a reset the first state fills the stack)."""
     transforms: list[Any] = [StepCounter(), DoubleToFloat(), RewardSum()]
     if reward_scale != 1.0 or reward_loc != 0.0:
         transforms.append(RewardScaling(loc=reward_loc, scale=reward_scale))
+    if sort:
+        spec = env._env.unwrapped.native_spec
+        transforms.append(SortDebris(int(spec.num_debris), int(spec.state_dim)))
     if frame_stack > 1:
         transforms.append(CatFrames(N=frame_stack, dim=-1, in_keys=["observation"]))
     return TransformedEnv(env, Compose(*transforms))
@@ -113,8 +122,12 @@ def make_environment(cfg: Config) -> tuple[TransformedEnv, TransformedEnv]:
     stack = int(cfg["env"]["frame_stack"])
     scale = float(cfg["env"].get("reward_scale", 1.0))
     loc = float(cfg["env"].get("reward_loc", 0.0))
-    train_env = apply_env_transforms(env_maker(cfg, int(cfg["collector"]["num_envs"])), stack, scale, loc)
-    eval_env = apply_env_transforms(env_maker(cfg, int(cfg["eval"]["episodes"]), learned_reward=False), stack)
+    sort = bool(cfg["env"].get("sort_debris", False))
+    num_envs = int(cfg["collector"]["num_envs"])
+    train_env = apply_env_transforms(env_maker(cfg, num_envs), stack, scale, loc, sort)
+    eval_env = apply_env_transforms(
+        env_maker(cfg, int(cfg["eval"]["episodes"]), learned_reward=False), stack, sort=sort
+    )
     return train_env, eval_env
 
 

@@ -18,6 +18,8 @@ base:
     reward_loc: 0.0          # only; eval returns are the env's). The env never terminates, so a shift
                              # leaves the optimal policy unchanged.
     action_range: full       # the actor's bounds: full ([-1, 1]) or unsaturated (utils.UNSATURATED_RANGE)
+    sort_debris: false       # the learner's state with its debris slots ordered by distance to the
+                             # goal, farthest first (virl.rl.sort_debris)
     kwargs: {}               # any other gym.make_vec keyword (layout, variant, ...)
   collector:
     total_steps: 500000
