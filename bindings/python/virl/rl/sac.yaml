@@ -71,34 +71,38 @@ presets:
   # XIRL's SAC for X-MAGICAL (google-research/xirl, configs/rl): gripper 500k steps.
   paper: {}
 
-  # Sized for 2 CPU cores and 3 debris, env (dense) reward: small MLPs, small batches, half an
-  # update per env step, a higher lr, and the learner's reward shifted by +0.8 (the env never
-  # terminates, so the shift leaves the optimal policy unchanged; it starts the critics near
-  # their fixed point instead of 60-80 below it). Long stick, 3 debris: eval_score 0.84 at 10k
-  # steps; measured budgets and what does not work yet (gripper) in examples/sac/README.md.
+  # Sized for 2 CPU cores and 3 debris, env (dense) reward: small MLPs and batches, a higher lr,
+  # 3-step returns, one update per env step, the debris slots of the learner's state sorted by
+  # distance to the goal (env.sort_debris), and the learner's reward shifted by +0.8 (the env
+  # never terminates, so the shift leaves the optimal policy unchanged; it starts the critics near
+  # their fixed point instead of 60-80 below it). Measured (seed 0, 200k steps, about 45 min):
+  # medium stick 0.79 (0.51 unsorted), gripper and short stick in examples/sac/README.md; the
+  # long stick needs 30k steps. Why each setting differs from `paper`: the same README.
   cpu:
     env:
       id: VIRL-SweepToGoal-3debris
       reward_loc: 0.8
+      sort_debris: true
     collector:
-      total_steps: 30000
+      total_steps: 200000
       init_random_steps: 2000
       num_envs: 4
       steps_per_batch: 4
     replay_buffer:
-      size: 100000
+      size: 100000           # the last 100k steps
     network:
       hidden_sizes: [128, 128]
     optim:
+      n_steps: 3
       batch_size: 128
-      utd_ratio: 0.5
+      utd_ratio: 1.0
       lr_actor: 1.0e-3
       lr_critic: 1.0e-3
       lr_alpha: 1.0e-3
       tau: 0.01
       target_update_period: 1
     eval:
-      every: 5000
+      every: 10000
       episodes: 50
     checkpoint:
       every: 10000

@@ -83,6 +83,7 @@ budgets:
       preset: cpu
       total_steps: {gripper: 30000, short_stick: 30000, medium_stick: 30000, long_stick: 30000}
       overrides:
+        eval: {every: 5000}
         logger: {tensorboard: false, progress: false}
     random: {episodes: 50}
     references: [env, sparse]
