@@ -100,6 +100,14 @@ def test_learned_reward_run_random_baseline_and_plot(tmp_path: Path) -> None:
     proc = subprocess.run([sys.executable, *plot], capture_output=True, text=True, timeout=120, check=False)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "| virl | 1 | 96 |" in proc.stdout
+    # A run stopped before its end (no results.json) is plotted from its metrics.csv.
+    stopped = tmp_path / "stopped"
+    stopped.mkdir()
+    (stopped / "metrics.csv").write_text("env_steps,wall_s,eval_score_mean\n48,3.0,0.25\n96,6.0,0.5\n")
+    plot = [str(here / "plot_runs.py"), "--run", f"stopped={stopped}", "--out", str(png)]
+    proc = subprocess.run([sys.executable, *plot], capture_output=True, text=True, timeout=120, check=False)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "| stopped | 1 | 96 | 0.500 +- 0.000 | 0.500 | 0.1 | 16 |" in proc.stdout
     pytest.importorskip("matplotlib")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

@@ -25,17 +25,39 @@ def load_group(spec: str) -> tuple[str, list[dict[str, Any]]]:
     label, dirs = spec.split("=", 1)
     runs = []
     for d in dirs.split(","):
-        path = Path(d) / "results.json"
-        if not path.is_file():
-            raise SystemExit(f"{path}: no results.json (did the run finish?)")
-        run = json.loads(path.read_text())
-        # Wall time of each evaluation (metrics.csv), for the curve against wall time.
-        metrics = Path(d) / "metrics.csv"
+        path, metrics = Path(d) / "results.json", Path(d) / "metrics.csv"
+        rows: list[dict[str, str]] = []
         if metrics.is_file():
             with metrics.open(newline="") as f:
-                run["wall_curve"] = [float(r["wall_s"]) for r in csv.DictReader(f)]
+                rows = list(csv.DictReader(f))
+        if path.is_file():
+            run = json.loads(path.read_text())
+        elif rows:  # a run stopped before its end: its evaluations so far
+            print(f"{d}: no results.json, using its metrics.csv ({rows[-1]['env_steps']} env steps)")
+            run = stopped_run(rows)
+        else:
+            raise SystemExit(f"{d}: neither results.json nor metrics.csv (did the run start?)")
+        # Wall time of each evaluation (metrics.csv), for the curve against wall time.
+        if rows:
+            run["wall_curve"] = [float(r["wall_s"]) for r in rows]
         runs.append(run)
     return label, runs
+
+
+def stopped_run(rows: list[dict[str, str]]) -> dict[str, Any]:
+    """What the plot and the table read from ``results.json``, from the evaluations of a run
+    that was stopped before it wrote one."""
+    curve = [[int(r["env_steps"]), float(r["eval_score_mean"])] for r in rows]
+    scores = [v for _, v in curve]
+    wall_s = float(rows[-1]["wall_s"])
+    return {
+        "curve": curve,
+        "env_steps": curve[-1][0],
+        "final_eval_score": scores[-1],
+        "best_eval_score": max(scores),
+        "wall_s": wall_s,
+        "env_steps_per_s": curve[-1][0] / max(wall_s, 1e-9),
+    }
 
 
 def table(groups: list[tuple[str, list[dict[str, Any]]]], random: dict[str, Any] | None) -> str:
