@@ -105,7 +105,7 @@ def plot(
         n = min(len(r["curve"]) for r in runs)
         steps = np.array([s for s, _ in runs[0]["curve"][:n]])
         scores = np.array([[v for _, v in r["curve"][:n]] for r in runs])
-        name = f"{label} ({len(runs)} seeds)"
+        name = f"{label} ({len(runs)} seed{'' if len(runs) == 1 else 's'})"
         line = axes[0].plot(steps, scores.mean(0), ls=ls, marker="o", ms=3, label=name)[0]
         color = line.get_color()
         if len(runs) > 1:
