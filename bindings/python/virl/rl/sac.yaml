@@ -75,9 +75,10 @@ presets:
   # 3-step returns, one update per env step, the debris slots of the learner's state sorted by
   # distance to the goal (env.sort_debris), and the learner's reward shifted by +0.8 (the env
   # never terminates, so the shift leaves the optimal policy unchanged; it starts the critics near
-  # their fixed point instead of 60-80 below it). Measured (seed 0, 200k steps, about 45 min):
-  # medium stick 0.79 (0.51 unsorted), gripper and short stick in examples/sac/README.md; the
-  # long stick needs 30k steps. Why each setting differs from `paper`: the same README.
+  # their fixed point instead of 60-80 below it). Measured (seed 0, 200k steps, about 42 min):
+  # medium stick 0.79, gripper 0.62, short stick 0.63 (the previous preset: 0.51, 0.27, 0.13);
+  # the long stick needs 30k steps (1.0). Why each setting differs from `paper`:
+  # examples/sac/README.md.
   cpu:
     env:
       id: VIRL-SweepToGoal-3debris

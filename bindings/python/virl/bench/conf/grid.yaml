@@ -83,7 +83,7 @@ budgets:
       preset: cpu
       # Where the cpu preset's env-reward reference first passes 0.5 (seed 0, 3 debris): long
       # stick 0.72 at 5k and 1.0 from 15k; medium stick 0.53 at 50k, 0.59 at 60k; gripper 0.53
-      # at 160k, 0.62 at 200k (examples/sac/README.md). The short stick is not measured yet.
+      # at 160k, 0.62 at 200k; short stick 0.51 at 140k, 0.63 at 200k (examples/sac/README.md).
       total_steps: {gripper: 200000, short_stick: 200000, medium_stick: 60000, long_stick: 30000}
       overrides:
         eval: {every: 5000}
