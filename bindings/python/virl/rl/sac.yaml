@@ -76,7 +76,8 @@ presets:
   # distance to the goal (env.sort_debris), and the learner's reward shifted by +0.8 (the env
   # never terminates, so the shift leaves the optimal policy unchanged; it starts the critics near
   # their fixed point instead of 60-80 below it). Measured (seed 0, 200k steps, about 42 min):
-  # medium stick 0.79, gripper 0.62, short stick 0.63 (the previous preset: 0.51, 0.27, 0.13);
+  # medium stick 0.79, gripper 0.62, short stick 0.63 (the previous preset: 0.51 at 200k, 0.11
+  # and 0.13 at 30k; unsorted, the gripper 0.27 at 200k);
   # the long stick needs 30k steps (1.0). Why each setting differs from `paper`:
   # examples/sac/README.md.
   cpu:
