@@ -17,6 +17,8 @@ from typing import Any
 
 import numpy as np
 
+from virl.atomic_write import atomic_path
+
 
 def load_group(spec: str) -> tuple[str, list[dict[str, Any]]]:
     """``"label=dir1,dir2"`` -> (label, results of each dir)."""
@@ -126,9 +128,8 @@ def plot(
     fig.suptitle(title)
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp.png")
-    fig.savefig(tmp)
-    tmp.replace(out)
+    with atomic_path(out) as tmp:
+        fig.savefig(tmp)
     plt.close(fig)
     return True
 
