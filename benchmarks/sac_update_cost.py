@@ -1,0 +1,90 @@
+"""The cost of one SAC update (TorchRL's ``SACLoss``, twin critics, Adam, soft target update) at
+the ``cpu`` preset's settings with a chosen MLP width and batch, on one torch thread: one JSON
+line per width x batch, with milliseconds per update and per replay-buffer sample.
+
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/sac_update_cost.py --sizes 128x128,256x256,1024x1024
+
+The replay buffer is filled with 2,000 random-action steps of the gripper, 3 debris; the update
+is the one ``virl.rl.loop`` runs (actor, critics and temperature every update).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+
+import torch
+
+from virl.rl.config import load_config
+from virl.rl.factories import (
+    make_collector,
+    make_environment,
+    make_loss_module,
+    make_optimizer,
+    make_replay_buffer,
+    make_sac_agent,
+)
+
+
+def measure(width: int, batch: int, updates: int) -> dict[str, object]:
+    cfg = load_config("cpu", [f"network.hidden_sizes=[{width},{width}]", f"optim.batch_size={batch}"])
+    torch.manual_seed(0)
+    train_env, _ = make_environment(cfg)
+    model, actor = make_sac_agent(cfg, train_env)
+    loss_module, target_updater = make_loss_module(cfg, model)
+    assert target_updater is not None
+    optimizers = make_optimizer(cfg, loss_module)
+    replay_buffer = make_replay_buffer(cfg)
+    for data in make_collector(cfg, train_env, actor, total_frames=2000, init_random_frames=2000):
+        replay_buffer.extend(data.reshape(-1))
+
+    def update() -> None:
+        loss_td = loss_module(replay_buffer.sample())
+        loss = loss_td["loss_qvalue"] + loss_td["loss_actor"] + loss_td["loss_alpha"]
+        for opt in optimizers.values():
+            opt.zero_grad(set_to_none=True)
+        loss.backward()
+        for opt in optimizers.values():
+            opt.step()
+        target_updater.step()
+
+    for _ in range(5):  # warm-up
+        update()
+    t = time.perf_counter()
+    for _ in range(updates):
+        replay_buffer.sample()
+    sample_ms = (time.perf_counter() - t) / updates * 1e3
+    t = time.perf_counter()
+    for _ in range(updates):
+        update()
+    update_ms = (time.perf_counter() - t) / updates * 1e3
+    return {
+        "width": width,
+        "batch": batch,
+        "updates": updates,
+        "ms_per_update": round(update_ms, 2),
+        "ms_per_sample": round(sample_ms, 3),
+        "threads": torch.get_num_threads(),
+        "machine": platform.machine(),
+        "cpus": os.cpu_count(),
+        "loadavg_1min": round(os.getloadavg()[0], 2),
+    }
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--sizes", default="128x128,256x256", help="WIDTHxBATCH[,...]")
+    p.add_argument("--updates", type=int, default=0, help="timed updates (0: 200, 20 at width >= 512)")
+    args = p.parse_args()
+    torch.set_num_threads(1)
+    for size in args.sizes.split(","):
+        width, batch = (int(v) for v in size.lower().split("x"))
+        n = args.updates or (20 if width >= 512 else 200)
+        print(json.dumps(measure(width, batch, n)), flush=True)
+
+
+if __name__ == "__main__":
+    main()
