@@ -1,8 +1,8 @@
-//! `virl._native.pretrain`, `eval_reward`, `rollout`: the jobs of the `virl` command-line tool,
-//! the same Rust functions, from Python. Each takes its spec as JSON text (the serde form of
-//! `virl::PretrainSpec`, `virl::evaluation::EvalRewardSpec`, `RolloutSpec`), runs with the GIL
-//! released and returns the JSON report as text. `pretrain` reports its progress to an optional
-//! Python callable.
+//! `virl._native.pretrain`, `fit_reward`, `eval_reward`, `rollout`: the jobs of the `virl`
+//! command-line tool, the same Rust functions, from Python. Each takes its spec as JSON text (the
+//! serde form of `virl::PretrainSpec`, `virl::FitRewardSpec`, `virl::evaluation::EvalRewardSpec`,
+//! `RolloutSpec`), runs with the GIL released and returns the JSON report as text. `pretrain`
+//! reports its progress to an optional Python callable.
 
 use std::sync::atomic::{AtomicUsize, Ordering};
 
@@ -49,6 +49,14 @@ pub(crate) fn pretrain(py: Python<'_>, spec_json: &str, progress: Option<Py<PyAn
         )
     })?;
     Ok(summary.to_string())
+}
+
+/// Refits a learned reward's goal (another form, other videos) into a new encoder folder;
+/// returns the report.
+#[pyfunction]
+pub(crate) fn fit_reward(py: Python<'_>, spec_json: &str) -> VirlResult<String> {
+    let s: virl::FitRewardSpec = spec("fit_reward", spec_json)?;
+    Ok(py.detach(|| virl::fit_reward(&s))?.to_string())
 }
 
 /// Evaluates a learned reward; returns the report.

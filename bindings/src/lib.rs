@@ -31,6 +31,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(demos::generate_demos, m)?)?;
     m.add_function(wrap_pyfunction!(demos::read_video, m)?)?;
     m.add_function(wrap_pyfunction!(jobs::pretrain, m)?)?;
+    m.add_function(wrap_pyfunction!(jobs::fit_reward, m)?)?;
     m.add_function(wrap_pyfunction!(jobs::eval_reward, m)?)?;
     m.add_function(wrap_pyfunction!(jobs::rollout, m)?)?;
     m.add("METHODS", virl::MethodName::ALL.map(virl::MethodName::as_str).to_vec())?;

@@ -92,7 +92,7 @@ pub use objectives::{
 #[cfg(feature = "builtin-encoders")]
 pub use reward::builtin_encoders;
 #[cfg(feature = "envs")]
-pub use reward::{object_box, EnvReward};
+pub use reward::{fit_reward, object_box, EnvReward, FitRewardSpec};
 pub use reward::{GoalReward, RewardForm, RewardModel, TrainedOn};
 #[cfg(feature = "envs")]
 pub use training::{pretrain, PretrainSpec};

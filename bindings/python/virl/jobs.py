@@ -1,5 +1,6 @@
 """The jobs of the ``virl`` command-line tool from Python, run by the same Rust code (GIL
-released): pretraining of any method, reward evaluation and learned-reward rollouts::
+released): pretraining of any method, refitting a reward's goal, reward evaluation and
+learned-reward rollouts::
 
     import virl.jobs
 
@@ -9,10 +10,12 @@ released): pretraining of any method, reward evaluation and learned-reward rollo
                                    debris=[3], env={"embodiment": "gripper", "debris": 3,
                                                     "partial_progress_layouts": 20})
     report["partial_progress"]["kendall_tau"]
+    # The paper's log form of an encoder's reward, on the videos it was trained on:
+    virl.jobs.fit_reward(encoder="runs/xirl", form="log_squared", out="runs/xirl-log")
 
 ``pretrain`` shows a progress bar on stderr (``progress=False`` for none, or a callable
 ``(step, total, loss, line)``: after each step with ``line`` None, and with each status line).
-Keywords are the fields of the Rust specs (``virl::PretrainSpec``,
+Keywords are the fields of the Rust specs (``virl::PretrainSpec``, ``virl::FitRewardSpec``,
 ``virl::evaluation::EvalRewardSpec``, ``RolloutSpec``; unknown keywords are an ``InputError``
 naming them); each returns the JSON report as a dict, the same object the command prints.
 """
@@ -28,7 +31,7 @@ from typing import Any
 
 from virl import _native
 
-__all__ = ["eval_reward", "pretrain", "rollout"]
+__all__ = ["eval_reward", "fit_reward", "pretrain", "rollout"]
 
 
 def _spec(kwargs: dict[str, Any]) -> str:
@@ -56,6 +59,15 @@ def pretrain(*, progress: bool | ProgressFn = True, **spec: Any) -> dict[str, An
     Raises ``virl.BusyError`` when another process is writing ``out``."""
     callback = _bar if progress is True else (progress or None)
     result: dict[str, Any] = json.loads(_native.pretrain(_spec(spec), callback))
+    return result
+
+
+def fit_reward(**spec: Any) -> dict[str, Any]:
+    """Refits an encoder's goal embedding and scale (``form``: ``"squared"`` or
+    ``"log_squared"``) on a dataset's first and last frames and writes the encoder with it into
+    the new folder ``out``; required: ``encoder``, ``form``, ``out``. ``data``, ``embodiments``
+    and ``debris`` default to what the encoder was trained on."""
+    result: dict[str, Any] = json.loads(_native.fit_reward(_spec(spec)))
     return result
 
 

@@ -31,12 +31,13 @@ use crate::error::{Result, VirlError};
 
 /// Which distance-to-reward map to use.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[cfg_attr(feature = "envs", derive(clap::ValueEnum))]
+#[cfg_attr(feature = "envs", derive(clap::ValueEnum), value(rename_all = "snake_case"))]
 #[serde(rename_all = "snake_case")]
 pub enum RewardForm {
     /// `-||phi - g||^2 / s`.
     Squared,
     /// `-ln(||phi - g||^2 + 1) / s` (the paper's form for its hardest extrapolation).
+    #[cfg_attr(feature = "envs", value(alias = "log-squared"))]
     LogSquared,
 }
 

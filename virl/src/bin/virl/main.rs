@@ -2,6 +2,7 @@
 //!
 //! - `virl demos ...` writes a demonstration dataset;
 //! - `virl pretrain ...` pretrains an encoder of any method (resumable) and fits its reward;
+//! - `virl fit-reward ...` refits an encoder's goal in another reward form or on other videos;
 //! - `virl eval-reward ...` measures how well a learned reward follows task progress;
 //! - `virl rollout ...` runs simulator episodes scored by a learned reward.
 //!
@@ -19,6 +20,7 @@ use virl::demo_dataset::{generate, DemoSpec};
 use virl_envs::{Embodiment, Variant};
 
 mod eval_reward;
+mod fit_reward;
 mod pretrain;
 mod rollout;
 
@@ -90,6 +92,9 @@ enum Command {
     /// Pretrain an encoder (VIRL or a baseline) on demonstration videos and fit its reward.
     /// Re-running with the same arguments resumes from OUT/train_state.safetensors.
     Pretrain(pretrain::PretrainArgs),
+    /// Refit an encoder's goal embedding and scale on a dataset's first and last frames, in either
+    /// reward form (squared, log_squared), into a new encoder folder. Prints one JSON object.
+    FitReward(fit_reward::FitRewardArgs),
     /// Evaluate a learned reward on videos and in the simulator: alignment, reward against time,
     /// random and expert rollouts, the partial-progress test. Prints one JSON object.
     EvalReward(eval_reward::EvalArgs),
@@ -126,6 +131,7 @@ fn run(cli: Cli) -> Result<String> {
             .to_string())
         }
         Command::Pretrain(args) => pretrain::run(&args),
+        Command::FitReward(args) => fit_reward::run(&args),
         Command::EvalReward(args) => eval_reward::run(&args),
         Command::Rollout(args) => rollout::run(&args),
     }
