@@ -23,10 +23,18 @@ def encoder(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     root = tmp_path_factory.mktemp("fit")
     demos = root / "demos"
     virl.demos.generate(
-        demos, embodiments=["shortstick", "longstick"], debris=[1, 2], episodes=3, valid_fraction=0.34, size=32, seed=2
+        demos,
+        embodiments=["shortstick", "longstick"],
+        debris=[1, 2],
+        episodes=3,
+        valid_fraction=0.34,
+        size=32,
+        seed=2,
     )
     out = root / "enc"
-    virl.jobs.pretrain(data=demos, out=out, method="virl", preset="tiny", steps=2, eval_every=2, progress=False)
+    virl.jobs.pretrain(
+        data=demos, out=out, method="virl", preset="tiny", steps=2, eval_every=2, progress=False
+    )
     return demos, out
 
 
@@ -52,7 +60,8 @@ def test_refitting_the_squared_form_on_the_training_videos_gives_the_pretrained_
     frame[0, 4:12, 4:12] = 200
     boxes = [{"class": ["agent"], "bbox_xyxy_px": np.array([[4.0, 4.0, 12.0, 12.0]], np.float32)}]
     np.testing.assert_array_equal(
-        virl.RewardModel(str(tmp_path / "sq")).embed(frame, boxes), virl.RewardModel(str(enc)).embed(frame, boxes)
+        virl.RewardModel(str(tmp_path / "sq")).embed(frame, boxes),
+        virl.RewardModel(str(enc)).embed(frame, boxes),
     )
 
 
@@ -65,7 +74,11 @@ def test_the_log_form_scale_is_the_mean_log_of_the_first_frames_distances(
     sq = reward_file(tmp_path / "sq")
     # d of each training video's first frame, from the squared reward r = -d / s.
     evals = virl.jobs.eval_reward(
-        encoder=str(tmp_path / "sq"), data=demos, splits=["train"], debris=[1, 2], embodiments=["shortstick", "longstick"]
+        encoder=str(tmp_path / "sq"),
+        data=demos,
+        splits=["train"],
+        debris=[1, 2],
+        embodiments=["shortstick", "longstick"],
     )
     d = [-v["first_reward"] * sq["scale"] for v in evals["per_video"]]
     assert len(d) == 8
@@ -75,7 +88,11 @@ def test_the_log_form_scale_is_the_mean_log_of_the_first_frames_distances(
     assert reward_file(tmp_path / "log")["goal"] == sq["goal"]  # the goal does not depend on the form
     # The log form's rewards are -ln(1 + d) / s: the first frames average -1 again.
     log_evals = virl.jobs.eval_reward(
-        encoder=str(tmp_path / "log"), data=demos, splits=["train"], debris=[1, 2], embodiments=["shortstick", "longstick"]
+        encoder=str(tmp_path / "log"),
+        data=demos,
+        splits=["train"],
+        debris=[1, 2],
+        embodiments=["shortstick", "longstick"],
     )
     got = [v["first_reward"] for v in log_evals["per_video"]]
     np.testing.assert_allclose(got, [-math.log1p(x) / expected for x in d], rtol=1e-4)
@@ -83,7 +100,9 @@ def test_the_log_form_scale_is_the_mean_log_of_the_first_frames_distances(
 
 def test_a_subset_of_the_videos_moves_the_goal(encoder: tuple[Path, Path], tmp_path: Path) -> None:
     _, enc = encoder
-    report = virl.jobs.fit_reward(encoder=str(enc), form="squared", out=tmp_path / "one", embodiments=["longstick"], debris=[2])
+    report = virl.jobs.fit_reward(
+        encoder=str(enc), form="squared", out=tmp_path / "one", embodiments=["longstick"], debris=[2]
+    )
     assert report["videos"] == 2 and report["embodiments"] == ["longstick"] and report["debris"] == [2]
     assert report["goal_shift_l2"] > 0.0
 
@@ -111,4 +130,7 @@ def test_bad_requests_fail_clearly_and_keep_what_is_there(encoder: tuple[Path, P
     (moved / "reward.json").write_text(json.dumps(file))
     with pytest.raises(virl.InputError, match="give --data"):
         virl.jobs.fit_reward(encoder=str(moved), form="squared", out=tmp_path / "b")
-    assert virl.jobs.fit_reward(encoder=str(moved), form="squared", out=tmp_path / "b", data=demos)["videos"] == 8
+    assert (
+        virl.jobs.fit_reward(encoder=str(moved), form="squared", out=tmp_path / "b", data=demos)["videos"]
+        == 8
+    )

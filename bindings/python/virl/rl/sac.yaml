@@ -78,8 +78,9 @@ presets:
   # their fixed point instead of 60-80 below it). Measured (seed 0, 200k steps, about 42 min):
   # medium stick 0.79, gripper 0.62, short stick 0.63 (the previous preset: 0.51 at 200k, 0.11
   # and 0.13 at 30k; unsorted, the gripper 0.27 at 200k);
-  # the long stick needs 30k steps (1.0). Why each setting differs from `paper`:
-  # examples/sac/README.md.
+  # the long stick needs 30k steps (1.0). Seed 1: medium 0.69, short 0.41; long stick seed 2's
+  # critics diverge (0.22 at 30k), which network.critic_norm=layer_norm prevents (1.00 / 1.00 /
+  # 0.99 on seeds 0-2). Why each setting differs from `paper`: examples/sac/README.md.
   cpu:
     env:
       id: VIRL-SweepToGoal-3debris
