@@ -271,6 +271,20 @@ fn the_command_line_trains_resumes_and_evaluates_every_method() {
         assert_eq!((p["episodes"].as_u64(), p["reached_target"].as_u64()), (Some(2), Some(2)), "{p}");
         assert_eq!(p["episodes_per_k"], serde_json::json!([1, 1]));
 
+        // the same encoder in the log form, refitted on the videos it was trained on
+        let log_dir = tempfile::tempdir().unwrap();
+        let lo = log_dir.path().join("log");
+        let lo = lo.to_str().unwrap();
+        let (ok, stdout, stderr) = virl_cmd(&["fit-reward", "--encoder", o, "--form", "log_squared", "--out", lo]);
+        assert!(ok, "{m}: {stderr}");
+        let f: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+        assert_eq!((f["form"].as_str(), f["previous"]["form"].as_str()), (Some("log_squared"), Some("squared")));
+        assert_eq!(f["embodiments"], serde_json::json!(["shortstick", "longstick"]), "{f}");
+        assert!((f["mean_first_reward"].as_f64().unwrap() + 1.0).abs() < 1e-5, "{f}");
+        assert_eq!(RewardModel::load(lo).unwrap().reward.form, virl::RewardForm::LogSquared);
+        let (ok, _, stderr) = virl_cmd(&["fit-reward", "--encoder", o, "--form", "squared", "--out", lo]);
+        assert!(!ok && stderr.contains("already holds an encoder"), "{stderr}");
+
         // a pure-Rust rollout scored by the encoder: the expert succeeds on one debris, and the
         // env's return is reported beside the learned one
         let (ok, stdout, stderr) = virl_cmd(&[
