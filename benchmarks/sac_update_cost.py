@@ -5,7 +5,7 @@ line per width x batch, with milliseconds per update and per replay-buffer sampl
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/sac_update_cost.py --sizes 128x128,256x256,1024x1024
 
 The replay buffer is filled with 2,000 random-action steps of the gripper, 3 debris; the update
-is the one ``virl.rl.loop`` runs (actor, critics and temperature every update).
+is ``virl.rl.loop.sac_update``, the loop's own (actor, critics and temperature every update).
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ from virl.rl.factories import (
     make_replay_buffer,
     make_sac_agent,
 )
+from virl.rl.loop import sac_update
 
 
 def measure(width: int, batch: int, updates: int) -> dict[str, object]:
@@ -42,13 +43,7 @@ def measure(width: int, batch: int, updates: int) -> dict[str, object]:
         replay_buffer.extend(data.reshape(-1))
 
     def update() -> None:
-        loss_td = loss_module(replay_buffer.sample())
-        loss = loss_td["loss_qvalue"] + loss_td["loss_actor"] + loss_td["loss_alpha"]
-        for opt in optimizers.values():
-            opt.zero_grad(set_to_none=True)
-        loss.backward()
-        for opt in optimizers.values():
-            opt.step()
+        sac_update(loss_module, optimizers, replay_buffer.sample(), update_actor=True)
         target_updater.step()
 
     for _ in range(5):  # warm-up

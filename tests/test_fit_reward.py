@@ -42,6 +42,18 @@ def reward_file(folder: Path) -> dict:
     return json.loads((folder / "reward.json").read_text())
 
 
+def first_frame_rewards(encoder: Path, demos: Path) -> list[float]:
+    """eval_reward's reward of each training video's first frame."""
+    report = virl.jobs.eval_reward(
+        encoder=str(encoder),
+        data=demos,
+        splits=["train"],
+        debris=[1, 2],
+        embodiments=["shortstick", "longstick"],
+    )
+    return [v["first_reward"] for v in report["per_video"]]
+
+
 def test_refitting_the_squared_form_on_the_training_videos_gives_the_pretrained_goal(
     encoder: tuple[Path, Path], tmp_path: Path
 ) -> None:
@@ -73,28 +85,14 @@ def test_the_log_form_scale_is_the_mean_log_of_the_first_frames_distances(
     log = virl.jobs.fit_reward(encoder=str(enc), form="log_squared", out=tmp_path / "log", data=demos)
     sq = reward_file(tmp_path / "sq")
     # d of each training video's first frame, from the squared reward r = -d / s.
-    evals = virl.jobs.eval_reward(
-        encoder=str(tmp_path / "sq"),
-        data=demos,
-        splits=["train"],
-        debris=[1, 2],
-        embodiments=["shortstick", "longstick"],
-    )
-    d = [-v["first_reward"] * sq["scale"] for v in evals["per_video"]]
+    d = [-r * sq["scale"] for r in first_frame_rewards(tmp_path / "sq", demos)]
     assert len(d) == 8
     expected = sum(math.log1p(x) for x in d) / len(d)
     assert log["form"] == "log_squared" and log["previous"]["form"] == "squared"
     assert log["scale"] == pytest.approx(expected, rel=1e-5)
     assert reward_file(tmp_path / "log")["goal"] == sq["goal"]  # the goal does not depend on the form
     # The log form's rewards are -ln(1 + d) / s: the first frames average -1 again.
-    log_evals = virl.jobs.eval_reward(
-        encoder=str(tmp_path / "log"),
-        data=demos,
-        splits=["train"],
-        debris=[1, 2],
-        embodiments=["shortstick", "longstick"],
-    )
-    got = [v["first_reward"] for v in log_evals["per_video"]]
+    got = first_frame_rewards(tmp_path / "log", demos)
     np.testing.assert_allclose(got, [-math.log1p(x) / expected for x in d], rtol=1e-4)
 
 
@@ -120,7 +118,7 @@ def test_bad_requests_fail_clearly_and_keep_what_is_there(encoder: tuple[Path, P
         virl.jobs.fit_reward(encoder=str(enc), form="squared", out=tmp_path / "y", data=tmp_path / "missing")
     with pytest.raises(virl.InputError, match="gripper"):
         virl.jobs.fit_reward(encoder=str(enc), form="squared", out=tmp_path / "z", embodiments=["gripper"])
-    assert not (tmp_path / "z" / "reward.json").exists()
+    assert not (tmp_path / "z").exists()  # nothing written, not even the lock, when loading fails
     # An encoder whose recorded training data is gone (a built-in's, on another machine): --data.
     moved = tmp_path / "moved"
     moved.mkdir()

@@ -56,36 +56,27 @@ fn train_split() -> String {
 /// Embeddings, one row per frame.
 type Rows = Vec<Vec<f32>>;
 
-impl RewardModel {
-    /// The goal, scale and `form` from the first and last frames of `videos` (each at the
-    /// encoder's input size, as [`load_videos`] gives them), embedded by this encoder.
-    pub fn fit_goal(&mut self, videos: &[TrainVideo], form: RewardForm) -> Result<GoalReward> {
-        let (first, last) = self.first_last_embeddings(videos)?;
-        goal_of(&first, &last, form)
-    }
-
-    /// The embeddings of each video's first frame and of its last frame.
-    fn first_last_embeddings(&mut self, videos: &[TrainVideo]) -> Result<(Rows, Rows)> {
-        if videos.is_empty() {
-            return Err(VirlError::input("fitting a goal needs at least one video"));
+/// The embeddings of each video's first frame and of its last frame (videos at the encoder's
+/// input size, as [`load_videos`] gives them), in one batched pass.
+fn first_last_embeddings(model: &mut RewardModel, videos: &[TrainVideo]) -> Result<(Rows, Rows)> {
+    let s = model.image_size_px();
+    let (mut frames, mut boxes) = (Vec::new(), Vec::new());
+    for v in videos {
+        if v.size_px != s {
+            return Err(VirlError::input(format!("{}: frames of {} px, the encoder takes {s} px", v.name, v.size_px)));
         }
-        let s = self.image_size_px();
-        let (mut first, mut last) = (Vec::new(), Vec::new());
-        for v in videos {
-            if v.size_px != s {
-                return Err(VirlError::input(format!(
-                    "{}: frames of {} px, the encoder takes {s} px",
-                    v.name, v.size_px
-                )));
-            }
-            let k = v.len() - 1;
-            let frames = [v.frame(0), v.frame(k)].concat();
-            let mut e = self.embed(&frames, s, s, &[v.boxes[0].clone(), v.boxes[k].clone()])?;
-            last.push(e.pop().unwrap_or_default());
-            first.push(e.pop().unwrap_or_default());
+        for k in [0, v.len() - 1] {
+            frames.extend_from_slice(v.frame(k));
+            boxes.push(v.boxes[k].clone());
         }
-        Ok((first, last))
     }
+    let mut e = model.embed(&frames, s, s, &boxes)?.into_iter();
+    let (mut first, mut last) = (Vec::new(), Vec::new());
+    while let (Some(a), Some(b)) = (e.next(), e.next()) {
+        first.push(a);
+        last.push(b);
+    }
+    Ok((first, last))
 }
 
 /// [`GoalReward::fit`] of embeddings as rows.
@@ -144,7 +135,7 @@ pub fn fit_reward(spec: &FitRewardSpec) -> Result<Value> {
     let filter = VideoFilter { split: spec.split.clone(), embodiments, debris, max_per_embodiment: spec.max_videos };
     let videos = load_videos(&data, &filter, model.image_size_px())?;
 
-    let (first, last) = model.first_last_embeddings(&videos)?;
+    let (first, last) = first_last_embeddings(&mut model, &videos)?;
     let previous = model.reward.clone();
     model.reward = goal_of(&first, &last, spec.form)?;
     let goal_shift_l2 = model
