@@ -25,7 +25,7 @@ use candle_core::{CpuStorage, CustomOp2, CustomOp3, DType, Layout, Module, Shape
 use candle_nn::VarBuilder;
 
 use crate::error::Result;
-use crate::nn::resnet_inference::{matmul, nonzero_window, Window};
+use crate::nn::resnet_inference::{matmul, matmul_into, nonzero_window, Window};
 
 /// A square-kernel 2-D convolution with stride and zero padding.
 #[derive(Debug, Clone)]
@@ -139,26 +139,53 @@ fn f32_slice<'a>(storage: &'a CpuStorage, layout: &Layout, op: &str) -> candle_c
 }
 
 impl Im2ColGeom {
-    /// `x (n, c, h, w)` -> `cols (k*k*c, n*oh*ow)`, rows `(ky, kx, c)`, zeros for padding.
-    fn im2col(&self, x: &[f32]) -> Vec<f32> {
-        let mut cols = vec![0f32; self.cols_len()];
-        let s = self.s;
-        self.for_each_run(|c0, x0, len| {
-            let dst = &mut cols[c0..c0 + len];
-            if s == 1 {
-                dst.copy_from_slice(&x[x0..x0 + len]);
-            } else {
-                for (d, v) in dst.iter_mut().zip(x[x0..].iter().step_by(s)) {
-                    *d = *v;
+    /// `x (n, c, h, w)` -> `cols (k*k*c, n*oh*ow)`, rows `(ky, kx, c)`, zeros for padding,
+    /// written into `cols` (exactly [`Im2ColGeom::cols_len`] entries; any previous values).
+    fn im2col_into(&self, x: &[f32], cols: &mut [f32]) {
+        let Self { n, c, h, w, k, s, p, oh, ow } = *self;
+        debug_assert_eq!(cols.len(), self.cols_len());
+        for ky in 0..k {
+            for kx in 0..k {
+                // output columns x with 0 <= s*x + kx - p < w (none: the whole row is padding)
+                let x_lo = (p.saturating_sub(kx)).div_ceil(s);
+                let x_hi = if w + p > kx { ((w + p - kx - 1) / s + 1).min(ow) } else { 0 };
+                let (x_lo, x_hi) = if x_lo < x_hi { (x_lo, x_hi) } else { (0, 0) };
+                for ci in 0..c {
+                    let row = (ky * k + kx) * c + ci;
+                    for ni in 0..n {
+                        let col0 = (row * n + ni) * oh * ow;
+                        let in0 = (ni * c + ci) * h * w;
+                        for y in 0..oh {
+                            let dst = &mut cols[col0 + y * ow..col0 + (y + 1) * ow];
+                            let Some(iy) = (s * y + ky).checked_sub(p).filter(|&v| v < h) else {
+                                dst.fill(0.0);
+                                continue;
+                            };
+                            // padding reads are zero; every entry is written (the buffer is reused)
+                            dst[..x_lo].fill(0.0);
+                            dst[x_hi..].fill(0.0);
+                            if x_lo == x_hi {
+                                continue;
+                            }
+                            let src = &x[in0 + iy * w + s * x_lo + kx - p..];
+                            let dst = &mut dst[x_lo..x_hi];
+                            if s == 1 {
+                                dst.copy_from_slice(&src[..dst.len()]);
+                            } else {
+                                for (d, v) in dst.iter_mut().zip(src.iter().step_by(s)) {
+                                    *d = *v;
+                                }
+                            }
+                        }
+                    }
                 }
             }
-        });
-        cols
+        }
     }
 
-    /// The adjoint of [`Im2ColGeom::im2col`]: scatter-adds columns back onto the input grid.
-    fn col2im(&self, cols: &[f32]) -> Vec<f32> {
-        let mut x = vec![0f32; self.n * self.c * self.h * self.w];
+    /// The adjoint of [`Im2ColGeom::im2col_into`]: scatter-adds columns onto the input grid
+    /// `x (n, c, h, w)`.
+    fn col2im_add(&self, cols: &[f32], x: &mut [f32]) {
         let s = self.s;
         self.for_each_run(|c0, x0, len| {
             let src = &cols[c0..c0 + len];
@@ -172,9 +199,29 @@ impl Im2ColGeom {
                 }
             }
         });
-        x
+    }
+
+    /// Images per chunk: the convolution runs over chunks of images whose columns hold at most
+    /// [`CONV_CHUNK_COLS`] entries (at least one image), so its buffers stay in the cache and
+    /// are reused from chunk to chunk instead of being allocated (and page-faulted) at the
+    /// size of the whole batch. A function of the shapes only: the same sums in the same
+    /// order on any machine and thread count.
+    fn images_per_chunk(&self) -> usize {
+        let per_image = self.k * self.k * self.c * self.oh * self.ow;
+        (CONV_CHUNK_COLS / per_image.max(1)).clamp(1, self.n.max(1))
+    }
+
+    /// This geometry restricted to `n` images.
+    fn with_images(&self, n: usize) -> Self {
+        Self { n, ..*self }
     }
 }
+
+/// Column entries (floats) one chunk of a training convolution holds (128 KiB). Measured on the
+/// `small` preset's training step (`examples/encoder_speed.rs`, 1 thread): chunks of 16K to 64K
+/// entries were alike and 1.2x to 1.8x faster than one chunk of the whole batch; 256K and more
+/// were slower.
+const CONV_CHUNK_COLS: usize = 1 << 15;
 
 /// Runs `f` on the values of a CPU f32 tensor (made contiguous first).
 pub(crate) fn with_values<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> candle_core::Result<R> {
@@ -419,27 +466,34 @@ impl ConvOp {
         if x.len() != g.n * g.c * g.h * g.w || c != g.c || k != g.k || bias.is_some_and(|b| b.len() != o) {
             candle_core::bail!("conv: input of {} values, kernel {w_shape:?}, expected {g:?}", x.len());
         }
-        let cols = g.im2col(x);
-        let (kk, np, p) = (g.k * g.k * g.c, g.n * g.oh * g.ow, g.oh * g.ow);
-        // (o, n*oh*ow)
-        let mut prod = vec![0f32; o * np];
-        matmul(o, np, kk, (&self.w_mat(w, o), kk, 1), (&cols, np, 1), &mut prod);
-        drop(cols);
-        // (o, n, p) -> (n, o, p), plus the bias
-        let mut out = vec![0f32; o * np];
-        for oc in 0..o {
-            let b = bias.map_or(0.0, |b| b[oc]);
-            for ni in 0..g.n {
-                let src = &prod[oc * np + ni * p..oc * np + (ni + 1) * p];
-                for (d, v) in out[(ni * o + oc) * p..(ni * o + oc + 1) * p].iter_mut().zip(src) {
-                    *d = v + b;
+        let (kk, p, plane) = (g.k * g.k * g.c, g.oh * g.ow, g.c * g.h * g.w);
+        let w_mat = self.w_mat(w, o);
+        let chunk = g.images_per_chunk();
+        let mut cols = vec![0f32; kk * chunk * p];
+        let mut prod = vec![0f32; o * chunk * p];
+        // written in order, chunk after chunk: (n, o, p)
+        let mut out = Vec::with_capacity(g.n * o * p);
+        for n0 in (0..g.n).step_by(chunk) {
+            let gc = g.with_images(chunk.min(g.n - n0));
+            let np = gc.n * p;
+            let (cols, prod) = (&mut cols[..kk * np], &mut prod[..o * np]);
+            gc.im2col_into(&x[n0 * plane..(n0 + gc.n) * plane], cols);
+            // (o, nc*oh*ow)
+            matmul(o, np, kk, (&w_mat, kk, 1), (cols, np, 1), prod);
+            // (o, nc, p) -> (nc, o, p), plus the bias
+            for ni in 0..gc.n {
+                for oc in 0..o {
+                    let b = bias.map_or(0.0, |b| b[oc]);
+                    out.extend(prod[oc * np + ni * p..oc * np + (ni + 1) * p].iter().map(|v| v + b));
                 }
             }
         }
         Ok((CpuStorage::F32(out), Shape::from((g.n, o, g.oh, g.ow))))
     }
 
-    /// `(dx, dW, db)`; `dx` only when `x` tracks gradients, `db` only with a bias.
+    /// `(dx, dW, db)`; `dx` only when `x` tracks gradients, `db` only with a bias. Chunk by
+    /// chunk of images (as the forward pass): the columns are recomputed, `dW += g @ cols^T`
+    /// and `dx = col2im(W^T @ g)` for the chunk's images.
     fn bwd_all(
         &self,
         x: &Tensor,
@@ -449,25 +503,50 @@ impl ConvOp {
     ) -> candle_core::Result<(Option<Tensor>, Tensor, Option<Tensor>)> {
         let g = self.0;
         let (o, c, k, _) = w.dims4()?;
-        let (kk, np, p) = (k * k * c, g.n * g.oh * g.ow, g.oh * g.ow);
-        // g_t (o, n*p) from grad (n, o, p)
-        let (g_t, db) = with_values(grad, |gv| {
-            let mut g_t = vec![0f32; o * np];
-            let mut db = vec![0f32; o];
-            for ni in 0..g.n {
-                for (oc, d) in db.iter_mut().enumerate() {
-                    let src = &gv[(ni * o + oc) * p..(ni * o + oc + 1) * p];
-                    g_t[oc * np + ni * p..oc * np + (ni + 1) * p].copy_from_slice(src);
-                    *d += src.iter().sum::<f32>();
-                }
-            }
-            (g_t, db)
-        })?;
-        let cols = with_values(x, |xv| g.im2col(xv))?;
-        // dW_mat (o, kk) = g_t (o, np) @ cols^T (np, kk)
+        let (kk, p, plane) = (k * k * c, g.oh * g.ow, g.c * g.h * g.w);
+        let want_dx = x.track_op();
+        let w_mat = if want_dx { with_values(w, |wv| self.w_mat(wv, o))? } else { Vec::new() };
+        let chunk = g.images_per_chunk();
+        let mut g_t = vec![0f32; o * chunk * p];
+        let mut cols = vec![0f32; kk * chunk * p];
+        let mut db = vec![0f32; o];
         let mut dw_mat = vec![0f32; o * kk];
-        matmul(o, kk, np, (&g_t, np, 1), (&cols, 1, np), &mut dw_mat);
-        drop(cols);
+        let mut dx = if want_dx { vec![0f32; g.n * plane] } else { Vec::new() };
+        with_values(x, |xv| {
+            with_values(grad, |gv| {
+                for n0 in (0..g.n).step_by(chunk) {
+                    let gc = g.with_images(chunk.min(g.n - n0));
+                    let np = gc.n * p;
+                    let cols = &mut cols[..kk * np];
+                    for ni in 0..gc.n {
+                        for (oc, d) in db.iter_mut().enumerate() {
+                            *d += gv[((n0 + ni) * o + oc) * p..((n0 + ni) * o + oc + 1) * p].iter().sum::<f32>();
+                        }
+                    }
+                    // g_t (o, nc*p) from grad (nc, o, p): one image's gradient already is
+                    let g_t: &[f32] = if gc.n == 1 {
+                        &gv[n0 * o * p..(n0 + 1) * o * p]
+                    } else {
+                        let g_t = &mut g_t[..o * np];
+                        for ni in 0..gc.n {
+                            for oc in 0..o {
+                                let src = &gv[((n0 + ni) * o + oc) * p..((n0 + ni) * o + oc + 1) * p];
+                                g_t[oc * np + ni * p..oc * np + (ni + 1) * p].copy_from_slice(src);
+                            }
+                        }
+                        g_t
+                    };
+                    gc.im2col_into(&xv[n0 * plane..(n0 + gc.n) * plane], cols);
+                    // dW_mat (o, kk) += g_t (o, np) @ cols^T (np, kk)
+                    matmul_into(o, kk, np, (g_t, np, 1), (cols, 1, np), &mut dw_mat, n0 > 0);
+                    if want_dx {
+                        // dcols (kk, np) = W_mat^T (kk, o) @ g_t (o, np), into the columns' buffer
+                        matmul(kk, np, o, (&w_mat, 1, kk), (g_t, np, 1), cols);
+                        gc.col2im_add(cols, &mut dx[n0 * plane..(n0 + gc.n) * plane]);
+                    }
+                }
+            })
+        })??;
         let mut dw = vec![0f32; o * kk];
         for oc in 0..o {
             for ci in 0..c {
@@ -477,15 +556,7 @@ impl ConvOp {
             }
         }
         let dev = x.device();
-        let dx = if x.track_op() {
-            let w_mat = with_values(w, |wv| self.w_mat(wv, o))?;
-            // dcols (kk, np) = W_mat^T (kk, o) @ g_t (o, np)
-            let mut dcols = vec![0f32; kk * np];
-            matmul(kk, np, o, (&w_mat, 1, kk), (&g_t, np, 1), &mut dcols);
-            Some(Tensor::from_vec(g.col2im(&dcols), (g.n, g.c, g.h, g.w), dev)?)
-        } else {
-            None
-        };
+        let dx = if want_dx { Some(Tensor::from_vec(dx, (g.n, g.c, g.h, g.w), dev)?) } else { None };
         let db = if with_bias { Some(Tensor::from_vec(db, o, dev)?) } else { None };
         Ok((dx, Tensor::from_vec(dw, w.dims(), dev)?, db))
     }
@@ -697,8 +768,19 @@ mod tests {
     #[test]
     fn custom_op_and_view_paths_agree_in_values_and_gradients() {
         let dev = &Device::Cpu;
-        for (c, o, k, s, p, h, w) in [(3, 4, 7, 2, 3, 13, 10), (4, 5, 3, 1, 1, 6, 7), (2, 3, 1, 2, 0, 5, 4)] {
-            let x = Var::randn(0f32, 1f32, (2, c, h, w), dev).unwrap();
+        // the last two shapes need several chunks of images (one image's columns exceed half
+        // of CONV_CHUNK_COLS), the others fit in one
+        for (n, c, o, k, s, p, h, w) in [
+            (2, 3, 4, 7, 2, 3, 13, 10),
+            (2, 4, 5, 3, 1, 1, 6, 7),
+            (2, 2, 3, 1, 2, 0, 5, 4),
+            (3, 8, 4, 3, 1, 1, 16, 16),
+            (5, 16, 3, 3, 2, 1, 17, 15),
+        ] {
+            let (oh, ow) = ((h + 2 * p - k) / s + 1, (w + 2 * p - k) / s + 1);
+            let chunk = Im2ColGeom { n, c, h, w, k, s, p, oh, ow }.images_per_chunk();
+            assert_eq!(chunk < n, c >= 8, "images per chunk {chunk} of {n}");
+            let x = Var::randn(0f32, 1f32, (n, c, h, w), dev).unwrap();
             let wt = Var::randn(0f32, 1f32, (o, c, k, k), dev).unwrap();
             let conv = Conv2d::from_parts(wt.as_tensor().clone(), None, s, p);
             let a = conv.forward_with(x.as_tensor(), false).unwrap();

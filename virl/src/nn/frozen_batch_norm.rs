@@ -145,40 +145,84 @@ impl AffineAct {
     ) -> candle_core::Result<(Tensor, Tensor, Option<Tensor>)> {
         let (_, c, h, w) = x.dims4()?;
         let hw = h * w;
-        let xv = with_values(x, <[f32]>::to_vec)?;
         let ssv = with_values(ss, <[f32]>::to_vec)?;
-        let rv = res.map(|r| with_values(r, <[f32]>::to_vec)).transpose()?;
-        let (gx, gss, gres) = with_values(grad, |g| {
-            let mut gx = vec![0f32; xv.len()];
-            let mut gres = rv.as_ref().map(|_| vec![0f32; xv.len()]);
-            let (mut d_scale, mut d_shift) = (vec![0f64; c], vec![0f64; c]);
-            for p in 0..xv.len() / hw {
-                let ch = p % c;
-                let (sc, sh) = (ssv[ch], ssv[c + ch]);
-                let (mut acc_s, mut acc_b) = (0f32, 0f32);
-                for i in p * hw..(p + 1) * hw {
-                    let z = xv[i] * sc + sh + rv.as_ref().map_or(0.0, |r| r[i]);
-                    // candle's ReLU gradient: 1 where the input is >= 0
-                    let gm = if self.relu && z < 0.0 { 0.0 } else { g[i] };
-                    gx[i] = gm * sc;
-                    if let Some(gr) = gres.as_mut() {
-                        gr[i] = gm;
-                    }
-                    acc_s += gm * xv[i];
-                    acc_b += gm;
-                }
-                d_scale[ch] += f64::from(acc_s);
-                d_shift[ch] += f64::from(acc_b);
-            }
-            let gss: Vec<f32> = d_scale.iter().chain(&d_shift).map(|&v| v as f32).collect();
-            (gx, gss, gres)
-        })?;
+        let res = res.map(Tensor::contiguous).transpose()?;
+        // the inputs read in place (no copies); the residual's values when there is one
+        let (gx, gss, gres) = with_values(x, |xv| {
+            with_values(grad, |g| match &res {
+                Some(r) => with_values(r, |rv| self.grads(xv, &ssv, Some(rv), g, c, hw)),
+                None => Ok(self.grads(xv, &ssv, None, g, c, hw)),
+            })
+        })???;
         let dev = x.device();
         Ok((
             Tensor::from_vec(gx, x.dims(), dev)?,
             Tensor::from_vec(gss, (2, c), dev)?,
             gres.map(|g| Tensor::from_vec(g, x.dims(), dev)).transpose()?,
         ))
+    }
+
+    /// `(d x, d (scale, shift), d residual)` from the values of `x (n, c, hw)`, `ss (2, c)`,
+    /// the residual and the output gradient `g`.
+    fn grads(
+        &self,
+        xv: &[f32],
+        ssv: &[f32],
+        rv: Option<&[f32]>,
+        g: &[f32],
+        c: usize,
+        hw: usize,
+    ) -> (Vec<f32>, Vec<f32>, Option<Vec<f32>>) {
+        let mut gx = vec![0f32; xv.len()];
+        // the residual's gradient is the masked output gradient: written first into `gres`
+        // (or `gx`) and scaled into `gx` in place
+        let mut gres = rv.map(|_| vec![0f32; xv.len()]);
+        let (mut d_scale, mut d_shift) = (vec![0f64; c], vec![0f64; c]);
+        for p in 0..xv.len() / hw {
+            let ch = p % c;
+            let (sc, sh) = (ssv[ch], ssv[c + ch]);
+            let span = p * hw..(p + 1) * hw;
+            let (xp, gp) = (&xv[span.clone()], &g[span.clone()]);
+            let gm = match gres.as_mut() {
+                Some(gr) => &mut gr[span.clone()],
+                None => &mut gx[span.clone()],
+            };
+            // candle's ReLU gradient: 1 where the input is >= 0
+            match (self.relu, rv) {
+                (true, Some(r)) => {
+                    for (((m, &xi), &ri), &gi) in gm.iter_mut().zip(xp).zip(&r[span.clone()]).zip(gp) {
+                        *m = if xi * sc + sh + ri < 0.0 { 0.0 } else { gi };
+                    }
+                }
+                (true, None) => {
+                    for ((m, &xi), &gi) in gm.iter_mut().zip(xp).zip(gp) {
+                        *m = if xi * sc + sh < 0.0 { 0.0 } else { gi };
+                    }
+                }
+                (false, _) => gm.copy_from_slice(gp),
+            }
+            let (mut acc_s, mut acc_b) = (0f32, 0f32);
+            for (&m, &xi) in gm.iter().zip(xp) {
+                acc_s += m * xi;
+                acc_b += m;
+            }
+            d_scale[ch] += f64::from(acc_s);
+            d_shift[ch] += f64::from(acc_b);
+            match gres.as_ref() {
+                Some(gr) => {
+                    for (d, &m) in gx[span].iter_mut().zip(&gr[p * hw..(p + 1) * hw]) {
+                        *d = m * sc;
+                    }
+                }
+                None => {
+                    for d in gx[span].iter_mut() {
+                        *d *= sc;
+                    }
+                }
+            }
+        }
+        let gss: Vec<f32> = d_scale.iter().chain(&d_shift).map(|&v| v as f32).collect();
+        (gx, gss, gres)
     }
 }
 

@@ -192,10 +192,14 @@ impl candle_core::CustomOp1 for MaxPool3x3S2P1 {
 
     fn bwd(&self, arg: &Tensor, _res: &Tensor, grad: &Tensor) -> candle_core::Result<Option<Tensor>> {
         let (n, c, h, w) = arg.dims4()?;
-        let x = arg.flatten_all()?.to_vec1::<f32>()?;
-        let g = grad.flatten_all()?.to_vec1::<f32>()?;
-        let mut gx = vec![0f32; x.len()];
-        pool_argmax(&x, n * c, h, w, |o, i, _| gx[i] += g[o]);
+        // the input and the gradient read in place (no copies)
+        let gx = crate::nn::conv2d::with_values(arg, |x| {
+            crate::nn::conv2d::with_values(grad, |g| {
+                let mut gx = vec![0f32; x.len()];
+                pool_argmax(x, n * c, h, w, |o, i, _| gx[i] += g[o]);
+                gx
+            })
+        })??;
         Ok(Some(Tensor::from_vec(gx, (n, c, h, w), arg.device())?))
     }
 }

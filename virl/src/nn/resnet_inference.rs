@@ -359,6 +359,19 @@ pub(crate) fn matmul(
     b: (&[f32], usize, usize),
     c: &mut [f32],
 ) {
+    matmul_into(m, n, k, a, b, c, false);
+}
+
+/// [`matmul`], adding the product to `c` (`c += a @ b`) when `accumulate` is set.
+pub(crate) fn matmul_into(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: (&[f32], usize, usize),
+    b: (&[f32], usize, usize),
+    c: &mut [f32],
+    accumulate: bool,
+) {
     let last = |rows: usize, cols: usize, rs: usize, cs: usize| (rows - 1) * rs + (cols - 1) * cs + 1;
     assert!(m > 0 && n > 0 && k > 0, "matmul: empty");
     assert!(
@@ -368,7 +381,8 @@ pub(crate) fn matmul(
     let threads = if IN_CHUNK.get() { 1 } else { candle_core::utils::get_num_threads() };
     let parallelism = if threads > 1 { gemm::Parallelism::Rayon(threads) } else { gemm::Parallelism::None };
     // SAFETY: every index the strides reach lies inside its buffer (checked above); `c` is
-    // written only (read_dst = false) and does not alias `a` or `b` (a `&mut` borrow).
+    // read only when accumulating, within its `m * n` entries, and does not alias `a` or `b`
+    // (a `&mut` borrow).
     unsafe {
         gemm::gemm(
             m,
@@ -377,14 +391,14 @@ pub(crate) fn matmul(
             c.as_mut_ptr(),
             1,
             n as isize,
-            false,
+            accumulate,
             a.0.as_ptr(),
             a.2 as isize,
             a.1 as isize,
             b.0.as_ptr(),
             b.2 as isize,
             b.1 as isize,
-            0.0,
+            if accumulate { 1.0 } else { 0.0 },
             1.0,
             false,
             false,
