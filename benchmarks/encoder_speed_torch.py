@@ -23,6 +23,7 @@ Usage: cargo run --release -p virl --example encoder_speed -- --preset small --p
 """
 
 import argparse
+import ctypes
 import json
 import math
 import statistics
@@ -295,6 +296,17 @@ def peak_rss_mib():
     return None
 
 
+def keep_freed_heap_memory() -> bool:
+    """The same glibc setting as ``virl::keep_freed_heap_memory`` (M_TRIM_THRESHOLD at its
+    maximum: freed memory stays in the heap), so both sides allocate alike. False off glibc."""
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+    except OSError:
+        return False
+    m_trim_threshold = -1
+    return bool(libc.mallopt(m_trim_threshold, 2**31 - 1))
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument(
@@ -310,7 +322,13 @@ def main():
     ap.add_argument("--expect-params", type=int, help="fail unless the parameter count is this")
     ap.add_argument("--no-infer", action="store_true")
     ap.add_argument("--no-train", action="store_true")
+    ap.add_argument(
+        "--trim-heap",
+        action="store_true",
+        help="leave glibc's heap trimming on (the default keeps freed memory, as the virl tool does)",
+    )
     a = ap.parse_args()
+    heap_kept = False if a.trim_heap else keep_freed_heap_memory()
     torch.set_num_threads(a.threads)
     torch.manual_seed(0)
     with open(a.config) as f:
@@ -400,6 +418,7 @@ def main():
             "loss": loss_v,
         }
     out["peak_rss_mib"] = peak_rss_mib()
+    out["heap_kept"] = heap_kept
     print(json.dumps(out, sort_keys=True))
 
 

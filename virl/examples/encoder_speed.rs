@@ -153,6 +153,8 @@ fn round(v: f64, digits: i32) -> f64 {
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
+    // as the `virl` tool does (benchmarks/encoder_speed_torch.py sets the same for torch)
+    let heap_kept = virl::keep_freed_heap_memory();
     let args = parse_args()?;
     let preset: Preset = args.preset.parse()?;
     let cfg = VirlConfig::preset(preset);
@@ -188,6 +190,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "objects": OBJECTS,
         "threads": candle_core::utils::get_num_threads(),
         "rayon_num_threads_env": std::env::var("RAYON_NUM_THREADS").ok(),
+        "heap_kept": heap_kept,
         "params": params,
         "encoder_params": encoder_params,
         "buffers": buffers,

@@ -58,6 +58,7 @@ mod error;
 pub mod evaluation;
 pub mod featurize;
 mod folder_lock;
+mod heap_trim;
 pub mod methods;
 pub mod nn;
 pub mod objectives;
@@ -76,6 +77,7 @@ pub use error::{Result, VirlError};
 pub use evaluation::stats;
 pub use featurize::{frame_tensor, BoxGraph, FrameGraph, GraphBatch, Graphify, MissedDetections};
 pub use folder_lock::{FolderLock, LOCK_FILE};
+pub use heap_trim::keep_freed_heap_memory;
 pub use methods::{
     Encoded, FrameMethodConfig, FrameModel, FrameRef, GraphIrlConfig, GraphIrlModel, LifsMethodConfig, LifsModel,
     MethodConfig, MethodName, Model, Preset, VirlConfig, VirlEncoder, VirlModel,

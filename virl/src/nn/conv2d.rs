@@ -14,7 +14,11 @@
 //! On the CPU (f32) the whole convolution is one custom op (`ConvOp`: im2col, gemm, the output
 //! written in `(n, o, h, w)` order with the bias) whose backward recomputes the columns and
 //! computes `dW = g @ cols^T`, `dx = col2im(W^T @ g)` (skipped for an input without gradient)
-//! and `db`, so the columns and their gradient never become graph tensors. An input without
+//! and `db`, so the columns and their gradient never become graph tensors. Forward and
+//! backward run over chunks of images whose columns fit in the cache (the buffers are reused
+//! from chunk to chunk, `dW` accumulates in the product), and every matrix product reads
+//! row-major operands (`dW^T = cols @ g^T`, `dcols = W^T @ g` with `W^T` and `g^T` copied
+//! transposed), which the gemm crate runs faster than strided, transposed ones. An input without
 //! gradient (the images) takes `WindowedConvOp`, which computes only the outputs whose
 //! receptive field reaches each image's non-zero bounding box (the rest is the bias, exactly).
 //! Elsewhere the columns are built from shifted, strided views (`narrow`, `reshape`, `cat`)
@@ -161,9 +165,14 @@ impl Im2ColGeom {
                                 dst.fill(0.0);
                                 continue;
                             };
-                            // padding reads are zero; every entry is written (the buffer is reused)
-                            dst[..x_lo].fill(0.0);
-                            dst[x_hi..].fill(0.0);
+                            // padding reads are zero; every entry is written (the buffer is reused).
+                            // The edges are a column or two: no call for an empty one.
+                            if x_lo > 0 {
+                                dst[..x_lo].fill(0.0);
+                            }
+                            if x_hi < ow {
+                                dst[x_hi..].fill(0.0);
+                            }
                             if x_lo == x_hi {
                                 continue;
                             }
@@ -222,6 +231,16 @@ impl Im2ColGeom {
 /// entries were alike and 1.2x to 1.8x faster than one chunk of the whole batch; 256K and more
 /// were slower.
 const CONV_CHUNK_COLS: usize = 1 << 15;
+
+/// `dst (cols, rows) = src (rows, cols)^T`, both row-major.
+fn transpose_into(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) {
+    debug_assert!(src.len() >= rows * cols && dst.len() >= rows * cols);
+    for (r, row) in src.chunks_exact(cols).take(rows).enumerate() {
+        for (j, &v) in row.iter().enumerate() {
+            dst[j * rows + r] = v;
+        }
+    }
+}
 
 /// Runs `f` on the values of a CPU f32 tensor (made contiguous first).
 pub(crate) fn with_values<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> candle_core::Result<R> {
@@ -364,13 +383,15 @@ impl WindowedConvOp {
         })?;
         let mut dw = vec![0f32; o * kk];
         if total > 0 {
-            // dW_mat (o, kk) = g_win (o, total) @ cols^T (total, kk)
-            let mut dw_mat = vec![0f32; o * kk];
-            matmul(o, kk, total, (&g_win, total, 1), (&cols, 1, total), &mut dw_mat);
+            // dW^T (kk, o) = cols (kk, total) @ g_win^T (total, o), both operands row-major
+            let mut g_tt = vec![0f32; total * o];
+            transpose_into(&g_win, o, total, &mut g_tt);
+            let mut dw_t = vec![0f32; kk * o];
+            matmul(kk, o, total, (&cols, total, 1), (&g_tt, o, 1), &mut dw_t);
             for oc in 0..o {
                 for ci in 0..c {
                     for t in 0..k * k {
-                        dw[(oc * c + ci) * k * k + t] = dw_mat[(oc * k * k + t) * c + ci];
+                        dw[(oc * c + ci) * k * k + t] = dw_t[(t * c + ci) * o + oc];
                     }
                 }
             }
@@ -454,6 +475,20 @@ impl ConvOp {
         m
     }
 
+    /// The transpose of [`ConvOp::w_mat`]: `(k*k*c, o)`, row-major.
+    fn w_mat_t(&self, w: &[f32], o: usize) -> Vec<f32> {
+        let Im2ColGeom { c, k, .. } = self.0;
+        let mut m = vec![0f32; w.len()];
+        for oc in 0..o {
+            for ci in 0..c {
+                for t in 0..k * k {
+                    m[(t * c + ci) * o + oc] = w[(oc * c + ci) * k * k + t];
+                }
+            }
+        }
+        m
+    }
+
     fn fwd(
         &self,
         x: &[f32],
@@ -505,12 +540,18 @@ impl ConvOp {
         let (o, c, k, _) = w.dims4()?;
         let (kk, p, plane) = (k * k * c, g.oh * g.ow, g.c * g.h * g.w);
         let want_dx = x.track_op();
-        let w_mat = if want_dx { with_values(w, |wv| self.w_mat(wv, o))? } else { Vec::new() };
+        // Every operand of the two products is row-major: the gemm crate runs a transposed
+        // (column-major) operand at about half the speed (the `paper` preset's backward took
+        // 1.6x as long with dW = g @ cols^T and dcols = W_mat^T @ g read through strides).
+        // W_mat^T (kk, o):
+        let w_mat_t = if want_dx { with_values(w, |wv| self.w_mat_t(wv, o))? } else { Vec::new() };
         let chunk = g.images_per_chunk();
         let mut g_t = vec![0f32; o * chunk * p];
+        // the gradient transposed, (nc*p, o): dW^T (kk, o) += cols (kk, np) @ g^T (np, o)
+        let mut g_tt = vec![0f32; o * chunk * p];
         let mut cols = vec![0f32; kk * chunk * p];
         let mut db = vec![0f32; o];
-        let mut dw_mat = vec![0f32; o * kk];
+        let mut dw_t = vec![0f32; kk * o];
         let mut dx = if want_dx { vec![0f32; g.n * plane] } else { Vec::new() };
         with_values(x, |xv| {
             with_values(grad, |gv| {
@@ -537,11 +578,13 @@ impl ConvOp {
                         g_t
                     };
                     gc.im2col_into(&xv[n0 * plane..(n0 + gc.n) * plane], cols);
-                    // dW_mat (o, kk) += g_t (o, np) @ cols^T (np, kk)
-                    matmul_into(o, kk, np, (g_t, np, 1), (cols, 1, np), &mut dw_mat, n0 > 0);
+                    let g_tt = &mut g_tt[..np * o];
+                    transpose_into(g_t, o, np, g_tt);
+                    // dW^T (kk, o) += cols (kk, np) @ g^T (np, o)
+                    matmul_into(kk, o, np, (cols, np, 1), (g_tt, o, 1), &mut dw_t, n0 > 0);
                     if want_dx {
                         // dcols (kk, np) = W_mat^T (kk, o) @ g_t (o, np), into the columns' buffer
-                        matmul(kk, np, o, (&w_mat, 1, kk), (g_t, np, 1), cols);
+                        matmul(kk, np, o, (&w_mat_t, o, 1), (g_t, np, 1), cols);
                         gc.col2im_add(cols, &mut dx[n0 * plane..(n0 + gc.n) * plane]);
                     }
                 }
@@ -551,7 +594,7 @@ impl ConvOp {
         for oc in 0..o {
             for ci in 0..c {
                 for t in 0..k * k {
-                    dw[(oc * c + ci) * k * k + t] = dw_mat[(oc * k * k + t) * c + ci];
+                    dw[(oc * c + ci) * k * k + t] = dw_t[(t * c + ci) * o + oc];
                 }
             }
         }

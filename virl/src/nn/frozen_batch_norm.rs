@@ -174,52 +174,48 @@ impl AffineAct {
         hw: usize,
     ) -> (Vec<f32>, Vec<f32>, Option<Vec<f32>>) {
         let mut gx = vec![0f32; xv.len()];
-        // the residual's gradient is the masked output gradient: written first into `gres`
-        // (or `gx`) and scaled into `gx` in place
         let mut gres = rv.map(|_| vec![0f32; xv.len()]);
         let (mut d_scale, mut d_shift) = (vec![0f64; c], vec![0f64; c]);
         for p in 0..xv.len() / hw {
             let ch = p % c;
             let (sc, sh) = (ssv[ch], ssv[c + ch]);
             let span = p * hw..(p + 1) * hw;
-            let (xp, gp) = (&xv[span.clone()], &g[span.clone()]);
-            let gm = match gres.as_mut() {
-                Some(gr) => &mut gr[span.clone()],
-                None => &mut gx[span.clone()],
-            };
-            // candle's ReLU gradient: 1 where the input is >= 0
-            match (self.relu, rv) {
-                (true, Some(r)) => {
-                    for (((m, &xi), &ri), &gi) in gm.iter_mut().zip(xp).zip(&r[span.clone()]).zip(gp) {
-                        *m = if xi * sc + sh + ri < 0.0 { 0.0 } else { gi };
-                    }
-                }
-                (true, None) => {
-                    for ((m, &xi), &gi) in gm.iter_mut().zip(xp).zip(gp) {
-                        *m = if xi * sc + sh < 0.0 { 0.0 } else { gi };
-                    }
-                }
-                (false, _) => gm.copy_from_slice(gp),
-            }
+            let (xp, gp, gxp) = (&xv[span.clone()], &g[span.clone()], &mut gx[span.clone()]);
             let (mut acc_s, mut acc_b) = (0f32, 0f32);
-            for (&m, &xi) in gm.iter().zip(xp) {
+            // One pass per plane, specialised so the inner loops have no branch on the options.
+            // candle's ReLU gradient: 1 where the input is >= 0.
+            let mut step = |m: f32, xi: f32, d: &mut f32| {
+                *d = m * sc;
                 acc_s += m * xi;
                 acc_b += m;
+                m
+            };
+            match (self.relu, rv, gres.as_mut()) {
+                (true, Some(r), Some(gr)) => {
+                    let it = gxp.iter_mut().zip(&mut gr[span.clone()]).zip(xp).zip(&r[span.clone()]).zip(gp);
+                    for ((((d, gri), &xi), &ri), &gi) in it {
+                        let m = if xi * sc + sh + ri < 0.0 { 0.0 } else { gi };
+                        *gri = step(m, xi, d);
+                    }
+                }
+                (false, Some(_), Some(gr)) => {
+                    for (((d, gri), &xi), &gi) in gxp.iter_mut().zip(&mut gr[span.clone()]).zip(xp).zip(gp) {
+                        *gri = step(gi, xi, d);
+                    }
+                }
+                (true, _, _) => {
+                    for ((d, &xi), &gi) in gxp.iter_mut().zip(xp).zip(gp) {
+                        step(if xi * sc + sh < 0.0 { 0.0 } else { gi }, xi, d);
+                    }
+                }
+                (false, _, _) => {
+                    for ((d, &xi), &gi) in gxp.iter_mut().zip(xp).zip(gp) {
+                        step(gi, xi, d);
+                    }
+                }
             }
             d_scale[ch] += f64::from(acc_s);
             d_shift[ch] += f64::from(acc_b);
-            match gres.as_ref() {
-                Some(gr) => {
-                    for (d, &m) in gx[span].iter_mut().zip(&gr[p * hw..(p + 1) * hw]) {
-                        *d = m * sc;
-                    }
-                }
-                None => {
-                    for d in gx[span].iter_mut() {
-                        *d *= sc;
-                    }
-                }
-            }
         }
         let gss: Vec<f32> = d_scale.iter().chain(&d_shift).map(|&v| v as f32).collect();
         (gx, gss, gres)

@@ -138,6 +138,8 @@ fn run(cli: Cli) -> Result<String> {
 }
 
 fn main() -> ExitCode {
+    // freed tensors stay in the heap for the next training step (no result changes)
+    virl::keep_freed_heap_memory();
     match run(Cli::parse()) {
         Ok(line) => {
             println!("{line}");

@@ -1,0 +1,35 @@
+//! [`keep_freed_heap_memory`]: stop glibc's `malloc` from handing freed heap memory back to the
+//! kernel, for processes that run the trainer.
+//!
+//! A training step allocates and frees tensors of a few to tens of MB (activations, their
+//! gradients, candle's gradient sums). glibc trims the top of its heap whenever more than
+//! `M_TRIM_THRESHOLD` bytes there are free (by default twice the dynamic mmap threshold), so
+//! the next step faults the same pages in again and the kernel zeroes each one: on the `small`
+//! preset that was about 137,000 page faults in six steps and 10-15% of a step's time. Setting
+//! the threshold to its maximum keeps the freed memory in the heap for the next allocation. It
+//! changes no result, only how much freed memory the process keeps (the step's own peak, at
+//! most). A no-op outside Linux with glibc; the binaries call it first thing (the `virl` tool,
+//! `examples/encoder_speed.rs`). A library that embeds `virl` decides for its own process.
+
+/// Raises glibc's `M_TRIM_THRESHOLD` to its maximum (see the module docs). Returns whether the
+/// setting was applied (always `false` off glibc).
+pub fn keep_freed_heap_memory() -> bool {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        // SAFETY: mallopt only changes allocator parameters; it may be called at any time.
+        unsafe { libc::mallopt(libc::M_TRIM_THRESHOLD, libc::c_int::MAX) == 1 }
+    }
+    #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+    {
+        false
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    fn glibc_accepts_the_setting() {
+        assert!(super::keep_freed_heap_memory());
+    }
+}
