@@ -16,8 +16,15 @@
 pub fn keep_freed_heap_memory() -> bool {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     {
+        // Setting either parameter turns glibc's dynamic mmap threshold off, which would leave
+        // it at 128 KiB (every larger block mmapped and faulted in anew): so the mmap threshold
+        // is set too, to glibc's maximum on 64-bit (32 MiB; blocks above it stay mmapped).
+        const MMAP_THRESHOLD_MAX: libc::c_int = 32 << 20;
         // SAFETY: mallopt only changes allocator parameters; it may be called at any time.
-        unsafe { libc::mallopt(libc::M_TRIM_THRESHOLD, libc::c_int::MAX) == 1 }
+        unsafe {
+            libc::mallopt(libc::M_MMAP_THRESHOLD, MMAP_THRESHOLD_MAX) == 1
+                && libc::mallopt(libc::M_TRIM_THRESHOLD, libc::c_int::MAX) == 1
+        }
     }
     #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
     {
