@@ -3,6 +3,7 @@ the ``cpu`` preset's settings with a chosen MLP width and batch, on one torch th
 line per width x batch, with milliseconds per update and per replay-buffer sample.
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/sac_update_cost.py --sizes 128x128,256x256,1024x1024
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/sac_update_cost.py --sizes 128x128 network.critic_norm=null
 
 The replay buffer is filled with 2,000 random-action steps of the gripper, 3 debris; the update
 is ``virl.rl.loop.sac_update``, the loop's own (actor, critics and temperature every update).
@@ -30,8 +31,9 @@ from virl.rl.factories import (
 from virl.rl.loop import sac_update
 
 
-def measure(width: int, batch: int, updates: int) -> dict[str, object]:
-    cfg = load_config("cpu", [f"network.hidden_sizes=[{width},{width}]", f"optim.batch_size={batch}"])
+def measure(width: int, batch: int, updates: int, overrides: list[str]) -> dict[str, object]:
+    sizes = [f"network.hidden_sizes=[{width},{width}]", f"optim.batch_size={batch}"]
+    cfg = load_config("cpu", sizes + overrides)
     torch.manual_seed(0)
     train_env, _ = make_environment(cfg)
     model, actor = make_sac_agent(cfg, train_env)
@@ -59,6 +61,8 @@ def measure(width: int, batch: int, updates: int) -> dict[str, object]:
     return {
         "width": width,
         "batch": batch,
+        "critic_norm": cfg["network"]["critic_norm"],
+        "overrides": overrides,
         "updates": updates,
         "ms_per_update": round(update_ms, 2),
         "ms_per_sample": round(sample_ms, 3),
@@ -73,12 +77,13 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--sizes", default="128x128,256x256", help="WIDTHxBATCH[,...]")
     p.add_argument("--updates", type=int, default=0, help="timed updates (0: 200, 20 at width >= 512)")
+    p.add_argument("overrides", nargs="*", help="KEY=VALUE over the cpu preset (network.critic_norm=null)")
     args = p.parse_args()
     torch.set_num_threads(1)
     for size in args.sizes.split(","):
         width, batch = (int(v) for v in size.lower().split("x"))
         n = args.updates or (20 if width >= 512 else 200)
-        print(json.dumps(measure(width, batch, n)), flush=True)
+        print(json.dumps(measure(width, batch, n, args.overrides)), flush=True)
 
 
 if __name__ == "__main__":

@@ -123,6 +123,7 @@ def test_config_composes_presets_and_overrides_and_names_unknown_keys() -> None:
     # The preset overrides the base; untouched keys keep the base's value.
     assert cpu["network"]["hidden_sizes"] == [128, 128] and paper["network"]["hidden_sizes"] == [1024, 1024]
     assert cpu["optim"]["gamma"] == paper["optim"]["gamma"] == 0.99
+    assert cpu["network"]["critic_norm"] == "layer_norm" and paper["network"]["critic_norm"] is None
     overrides = ["optim.tau=0.02", "network.hidden_sizes=[64,64]", "env.kwargs.variant=same_shape"]
     cfg = load_config("cpu", overrides)
     assert cfg["optim"]["tau"] == 0.02 and cfg["network"]["hidden_sizes"] == [64, 64]

@@ -95,6 +95,7 @@ presets:
       size: 100000           # the last 100k steps
     network:
       hidden_sizes: [128, 128]
+      critic_norm: layer_norm  # LayerNorm in the critics' hidden layers: no critic divergence
     optim:
       n_steps: 3
       batch_size: 128

@@ -81,9 +81,10 @@ budgets:
     quality: {max_videos: null, partial_progress_layouts: 20, random_rollouts: 10, expert_rollouts: 10}
     sac:
       preset: cpu
-      # Where the cpu preset's env-reward reference first passes 0.5 (seed 0, 3 debris): long
-      # stick 0.72 at 5k and 1.0 from 15k; medium stick 0.53 at 50k, 0.59 at 60k; gripper 0.53
-      # at 160k, 0.62 at 200k; short stick 0.51 at 140k, 0.63 at 200k (examples/sac/README.md).
+      # Where the cpu preset's env-reward reference (LayerNorm critics) first passes 0.5 (seed 0,
+      # 3 debris): long stick 0.89 at 5k and 1.00 at 30k (seeds 0-2: 1.00 / 1.00 / 0.99); medium
+      # stick 0.52 at 30k, 0.61 at 60k; gripper 0.54 at 60k, 0.83 at 200k; short stick 0.51 at 200k
+      # (examples/sac/README.md).
       total_steps: {gripper: 200000, short_stick: 200000, medium_stick: 60000, long_stick: 30000}
       overrides:
         eval: {every: 5000}
