@@ -6,7 +6,9 @@
 //! `M_TRIM_THRESHOLD` bytes there are free (by default twice the dynamic mmap threshold), so
 //! the next step faults the same pages in again and the kernel zeroes each one: on the `small`
 //! preset that was about 137,000 page faults in six steps and 10-15% of a step's time. Setting
-//! the threshold to its maximum keeps the freed memory in the heap for the next allocation. It
+//! the trim threshold to its maximum keeps the freed memory in the heap for the next
+//! allocation; the mmap threshold is fixed at glibc's maximum (32 MiB) with it, since setting
+//! either turns glibc's dynamic threshold off. It
 //! changes no result, only how much freed memory the process keeps (the step's own peak, at
 //! most). A no-op outside Linux with glibc; the binaries call it first thing (the `virl` tool,
 //! `examples/encoder_speed.rs`). A library that embeds `virl` decides for its own process.
