@@ -475,6 +475,24 @@ impl ConvOp {
         m
     }
 
+    /// The kernel of a stride-1 convolution's input gradient: `W_flip (c, k*k*o)` with
+    /// `W_flip[ci, (ky, kx, oc)] = W[oc, ci, k-1-ky, k-1-kx]` (rows as im2col's, over `o`).
+    fn w_flip_mat(&self, w: &[f32], o: usize) -> Vec<f32> {
+        let Im2ColGeom { c, k, .. } = self.0;
+        let mut m = vec![0f32; w.len()];
+        for oc in 0..o {
+            for ci in 0..c {
+                for ky in 0..k {
+                    for kx in 0..k {
+                        let flipped = (k - 1 - ky) * k + (k - 1 - kx);
+                        m[ci * k * k * o + (ky * k + kx) * o + oc] = w[(oc * c + ci) * k * k + flipped];
+                    }
+                }
+            }
+        }
+        m
+    }
+
     /// The transpose of [`ConvOp::w_mat`]: `(k*k*c, o)`, row-major.
     fn w_mat_t(&self, w: &[f32], o: usize) -> Vec<f32> {
         let Im2ColGeom { c, k, .. } = self.0;
@@ -540,12 +558,33 @@ impl ConvOp {
         let (o, c, k, _) = w.dims4()?;
         let (kk, p, plane) = (k * k * c, g.oh * g.ow, g.c * g.h * g.w);
         let want_dx = x.track_op();
-        // Every operand of the two products is row-major: the gemm crate runs a transposed
-        // (column-major) operand at about half the speed (the `paper` preset's backward took
-        // 1.6x as long with dW = g @ cols^T and dcols = W_mat^T @ g read through strides).
+        // Every operand of the two products is row-major. Read through strides (dW = g @ cols^T,
+        // dcols = W_mat^T @ g), each took 2.1x the forward product's time in a profile of the
+        // `paper` preset's step (the same multiply-adds), 1.6x-1.8x with the copies.
         // W_mat^T (kk, o):
-        let w_mat_t = if want_dx { with_values(w, |wv| self.w_mat_t(wv, o))? } else { Vec::new() };
+        // A stride-1 convolution's input gradient is itself a convolution: of the output
+        // gradient (padded by k-1-p) with the kernel flipped and its channels swapped, which
+        // runs as the forward pass does (im2col, then one product whose inner dimension is
+        // k*k*o, written straight into dx) instead of a product over o and col2im's scatter.
+        let dx_geom = (want_dx && g.s == 1 && g.p < g.k).then(|| Im2ColGeom {
+            n: 0,
+            c: o,
+            h: g.oh,
+            w: g.ow,
+            k,
+            s: 1,
+            p: k - 1 - g.p,
+            oh: g.h,
+            ow: g.w,
+        });
+        let w_mat_t = if want_dx && dx_geom.is_none() { with_values(w, |wv| self.w_mat_t(wv, o))? } else { Vec::new() };
+        let w_flip = if dx_geom.is_some() { with_values(w, |wv| self.w_flip_mat(wv, o))? } else { Vec::new() };
         let chunk = g.images_per_chunk();
+        let hw = g.h * g.w;
+        let (mut g_cols, mut dx_prod) = match dx_geom {
+            Some(_) => (vec![0f32; k * k * o * chunk * hw], vec![0f32; c * chunk * hw]),
+            None => (Vec::new(), Vec::new()),
+        };
         let mut g_t = vec![0f32; o * chunk * p];
         // the gradient transposed, (nc*p, o): dW^T (kk, o) += cols (kk, np) @ g^T (np, o)
         let mut g_tt = vec![0f32; o * chunk * p];
@@ -582,7 +621,27 @@ impl ConvOp {
                     transpose_into(g_t, o, np, g_tt);
                     // dW^T (kk, o) += cols (kk, np) @ g^T (np, o)
                     matmul_into(kk, o, np, (cols, np, 1), (g_tt, o, 1), &mut dw_t, n0 > 0);
-                    if want_dx {
+                    if let Some(tg) = dx_geom {
+                        // dx (c, nc*h*w) = W_flip (c, k*k*o) @ im2col(g padded by k-1-p)
+                        let tg = tg.with_images(gc.n);
+                        let (kko, nhw) = (k * k * o, gc.n * hw);
+                        let g_cols = &mut g_cols[..kko * nhw];
+                        tg.im2col_into(&gv[n0 * o * p..(n0 + gc.n) * o * p], g_cols);
+                        let dx_chunk = &mut dx[n0 * plane..(n0 + gc.n) * plane];
+                        if gc.n == 1 {
+                            matmul(c, hw, kko, (&w_flip, kko, 1), (g_cols, hw, 1), dx_chunk);
+                        } else {
+                            let prod = &mut dx_prod[..c * nhw];
+                            matmul(c, nhw, kko, (&w_flip, kko, 1), (g_cols, nhw, 1), prod);
+                            // (c, nc, hw) -> (nc, c, hw)
+                            for ni in 0..gc.n {
+                                for ci in 0..c {
+                                    dx_chunk[(ni * c + ci) * hw..(ni * c + ci + 1) * hw]
+                                        .copy_from_slice(&prod[ci * nhw + ni * hw..ci * nhw + (ni + 1) * hw]);
+                                }
+                            }
+                        }
+                    } else if want_dx {
                         // dcols (kk, np) = W_mat^T (kk, o) @ g_t (o, np), into the columns' buffer
                         matmul(kk, np, o, (&w_mat_t, o, 1), (g_t, np, 1), cols);
                         gc.col2im_add(cols, &mut dx[n0 * plane..(n0 + gc.n) * plane]);
@@ -811,8 +870,8 @@ mod tests {
     #[test]
     fn custom_op_and_view_paths_agree_in_values_and_gradients() {
         let dev = &Device::Cpu;
-        // the last two shapes need several chunks of images (one image's columns exceed half
-        // of CONV_CHUNK_COLS), the others fit in one
+        // the last two shapes need several chunks of images (three chunks of one image; a
+        // chunk of three and one of two), the others fit in one
         for (n, c, o, k, s, p, h, w) in [
             (2, 3, 4, 7, 2, 3, 13, 10),
             (2, 4, 5, 3, 1, 1, 6, 7),
