@@ -18,7 +18,8 @@
 //! backward run over chunks of images whose columns fit in the cache (the buffers are reused
 //! from chunk to chunk, `dW` accumulates in the product), and every matrix product reads
 //! row-major operands (`dW^T = cols @ g^T`, `dcols = W^T @ g` with `W^T` and `g^T` copied
-//! transposed), which the gemm crate runs faster than strided, transposed ones. An input without
+//! transposed), which the gemm crate runs faster than strided, transposed ones; a stride-1
+//! convolution's `dx` is the convolution of `g` with the flipped kernel (no col2im). An input without
 //! gradient (the images) takes `WindowedConvOp`, which computes only the outputs whose
 //! receptive field reaches each image's non-zero bounding box (the rest is the bias, exactly).
 //! Elsewhere the columns are built from shifted, strided views (`narrow`, `reshape`, `cat`)
