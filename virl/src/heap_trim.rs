@@ -5,7 +5,8 @@
 //! gradients, candle's gradient sums). glibc trims the top of its heap whenever more than
 //! `M_TRIM_THRESHOLD` bytes there are free (by default twice the dynamic mmap threshold), so
 //! the next step faults the same pages in again and the kernel zeroes each one: on the `small`
-//! preset that was about 137,000 page faults in six steps and 10-15% of a step's time. Setting
+//! preset that was about 137,000 page faults in six steps (37,600 with this setting) and 10-15%
+//! of a step's time. Setting
 //! the trim threshold to its maximum keeps the freed memory in the heap for the next
 //! allocation; the mmap threshold is fixed at glibc's maximum (32 MiB) with it, since setting
 //! either turns glibc's dynamic threshold off. It
