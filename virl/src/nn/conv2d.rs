@@ -98,29 +98,27 @@ struct Im2ColGeom {
 }
 
 impl Im2ColGeom {
-    /// Calls `f(col_start, input_start, len)` for every run of column entries that read real
-    /// pixels (padding reads are zero and skipped): entries `col_start + i` read input
-    /// `input_start + i * s` for `i < len`. Columns are `(k*k*c, n*oh*ow)`, rows `(ky, kx, c)`.
-    fn for_each_run(&self, mut f: impl FnMut(usize, usize, usize)) {
+    /// Calls `f(row_start, input_start, x_lo, x_hi)` for every output row of every column row
+    /// (columns `(k*k*c, n*oh*ow)`, rows `(ky, kx, c)`): the row is entries `row_start..row_start
+    /// + ow`; entries `row_start + x` for `x_lo <= x < x_hi` read input `input_start + (x - x_lo)
+    /// * s`, the others read padding (zeros). `input_start` is `None` when the whole row does.
+    fn for_each_row(&self, mut f: impl FnMut(usize, Option<usize>, usize, usize)) {
         let Self { n, c, h, w, k, s, p, oh, ow } = *self;
         for ky in 0..k {
             for kx in 0..k {
                 // output columns x with 0 <= s*x + kx - p < w
                 let x_lo = (p.saturating_sub(kx)).div_ceil(s);
                 let x_hi = if w + p > kx { ((w + p - kx - 1) / s + 1).min(ow) } else { 0 };
-                if x_lo >= x_hi {
-                    continue;
-                }
+                let (x_lo, x_hi) = if x_lo < x_hi { (x_lo, x_hi) } else { (0, 0) };
                 for ci in 0..c {
                     let row = (ky * k + kx) * c + ci;
                     for ni in 0..n {
                         let col0 = (row * n + ni) * oh * ow;
                         let in0 = (ni * c + ci) * h * w;
                         for y in 0..oh {
-                            let Some(iy) = (s * y + ky).checked_sub(p).filter(|&v| v < h) else {
-                                continue;
-                            };
-                            f(col0 + y * ow + x_lo, in0 + iy * w + s * x_lo + kx - p, x_hi - x_lo);
+                            let iy = (s * y + ky).checked_sub(p).filter(|&v| v < h && x_lo < x_hi);
+                            let input = iy.map(|iy| in0 + iy * w + s * x_lo + kx - p);
+                            f(col0 + y * ow, input, x_lo, x_hi);
                         }
                     }
                 }
@@ -147,58 +145,41 @@ impl Im2ColGeom {
     /// `x (n, c, h, w)` -> `cols (k*k*c, n*oh*ow)`, rows `(ky, kx, c)`, zeros for padding,
     /// written into `cols` (exactly [`Im2ColGeom::cols_len`] entries; any previous values).
     fn im2col_into(&self, x: &[f32], cols: &mut [f32]) {
-        let Self { n, c, h, w, k, s, p, oh, ow } = *self;
         debug_assert_eq!(cols.len(), self.cols_len());
-        for ky in 0..k {
-            for kx in 0..k {
-                // output columns x with 0 <= s*x + kx - p < w (none: the whole row is padding)
-                let x_lo = (p.saturating_sub(kx)).div_ceil(s);
-                let x_hi = if w + p > kx { ((w + p - kx - 1) / s + 1).min(ow) } else { 0 };
-                let (x_lo, x_hi) = if x_lo < x_hi { (x_lo, x_hi) } else { (0, 0) };
-                for ci in 0..c {
-                    let row = (ky * k + kx) * c + ci;
-                    for ni in 0..n {
-                        let col0 = (row * n + ni) * oh * ow;
-                        let in0 = (ni * c + ci) * h * w;
-                        for y in 0..oh {
-                            let dst = &mut cols[col0 + y * ow..col0 + (y + 1) * ow];
-                            let Some(iy) = (s * y + ky).checked_sub(p).filter(|&v| v < h) else {
-                                dst.fill(0.0);
-                                continue;
-                            };
-                            // padding reads are zero; every entry is written (the buffer is reused).
-                            // The edges are a column or two: no call for an empty one.
-                            if x_lo > 0 {
-                                dst[..x_lo].fill(0.0);
-                            }
-                            if x_hi < ow {
-                                dst[x_hi..].fill(0.0);
-                            }
-                            if x_lo == x_hi {
-                                continue;
-                            }
-                            let src = &x[in0 + iy * w + s * x_lo + kx - p..];
-                            let dst = &mut dst[x_lo..x_hi];
-                            if s == 1 {
-                                dst.copy_from_slice(&src[..dst.len()]);
-                            } else {
-                                for (d, v) in dst.iter_mut().zip(src.iter().step_by(s)) {
-                                    *d = *v;
-                                }
-                            }
-                        }
-                    }
+        let (s, ow) = (self.s, self.ow);
+        self.for_each_row(|r0, input, x_lo, x_hi| {
+            let dst = &mut cols[r0..r0 + ow];
+            let Some(x0) = input else {
+                dst.fill(0.0);
+                return;
+            };
+            // padding reads are zero; every entry is written (the buffer is reused).
+            // The edges are a column or two: no call for an empty one.
+            if x_lo > 0 {
+                dst[..x_lo].fill(0.0);
+            }
+            if x_hi < ow {
+                dst[x_hi..].fill(0.0);
+            }
+            let dst = &mut dst[x_lo..x_hi];
+            if s == 1 {
+                dst.copy_from_slice(&x[x0..x0 + dst.len()]);
+            } else {
+                for (d, v) in dst.iter_mut().zip(x[x0..].iter().step_by(s)) {
+                    *d = *v;
                 }
             }
-        }
+        });
     }
 
     /// The adjoint of [`Im2ColGeom::im2col_into`]: scatter-adds columns onto the input grid
     /// `x (n, c, h, w)`.
     fn col2im_add(&self, cols: &[f32], x: &mut [f32]) {
         let s = self.s;
-        self.for_each_run(|c0, x0, len| {
-            let src = &cols[c0..c0 + len];
+        self.for_each_row(|r0, input, x_lo, x_hi| {
+            let Some(x0) = input else { return };
+            let len = x_hi - x_lo;
+            let src = &cols[r0 + x_lo..r0 + x_hi];
             if s == 1 {
                 for (d, v) in x[x0..x0 + len].iter_mut().zip(src) {
                     *d += *v;
@@ -586,7 +567,8 @@ impl ConvOp {
             Some(_) => (vec![0f32; k * k * o * chunk * hw], vec![0f32; c * chunk * hw]),
             None => (Vec::new(), Vec::new()),
         };
-        let mut g_t = vec![0f32; o * chunk * p];
+        // the chunk's gradient as (o, nc*p); a one-image chunk reads it in place
+        let mut g_t = if chunk > 1 { vec![0f32; o * chunk * p] } else { Vec::new() };
         // the gradient transposed, (nc*p, o): dW^T (kk, o) += cols (kk, np) @ g^T (np, o)
         let mut g_tt = vec![0f32; o * chunk * p];
         let mut cols = vec![0f32; kk * chunk * p];

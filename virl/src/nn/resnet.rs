@@ -24,6 +24,7 @@ use candle_nn::{Linear, VarBuilder};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, VirlError};
+use crate::nn::conv2d::with_values;
 use crate::nn::Conv2d;
 use crate::nn::FrozenBatchNorm2d;
 
@@ -193,8 +194,8 @@ impl candle_core::CustomOp1 for MaxPool3x3S2P1 {
     fn bwd(&self, arg: &Tensor, _res: &Tensor, grad: &Tensor) -> candle_core::Result<Option<Tensor>> {
         let (n, c, h, w) = arg.dims4()?;
         // the input and the gradient read in place (no copies)
-        let gx = crate::nn::conv2d::with_values(arg, |x| {
-            crate::nn::conv2d::with_values(grad, |g| {
+        let gx = with_values(arg, |x| {
+            with_values(grad, |g| {
                 let mut gx = vec![0f32; x.len()];
                 pool_argmax(x, n * c, h, w, |o, i, _| gx[i] += g[o]);
                 gx
