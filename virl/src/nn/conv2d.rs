@@ -16,7 +16,9 @@
 //! computes `dW = g @ cols^T`, `dx = col2im(W^T @ g)` (skipped for an input without gradient)
 //! and `db`, so the columns and their gradient never become graph tensors. Forward and
 //! backward run over chunks of images whose columns fit in the cache (the buffers are reused
-//! from chunk to chunk, `dW` accumulates in the product), and every matrix product reads
+//! from chunk to chunk and, from call to call, kept as a thread's spares; `dW` accumulates in
+//! the product; a stride-1 im2col that keeps the width copies a whole shifted plane per kernel
+//! offset instead of row by row), and every matrix product reads
 //! row-major operands (`dW^T = cols @ g^T`, `dcols = W^T @ g` with `W^T` and `g^T` copied
 //! transposed), which the gemm crate runs faster than strided, transposed ones; a stride-1
 //! convolution's `dx` is the convolution of `g` with the flipped kernel (no col2im). An input without
@@ -144,8 +146,58 @@ fn f32_slice<'a>(storage: &'a CpuStorage, layout: &Layout, op: &str) -> candle_c
 impl Im2ColGeom {
     /// `x (n, c, h, w)` -> `cols (k*k*c, n*oh*ow)`, rows `(ky, kx, c)`, zeros for padding,
     /// written into `cols` (exactly [`Im2ColGeom::cols_len`] entries; any previous values).
+    ///
+    /// A stride-1 convolution that keeps the width (`ow == w`, every 3x3 with padding 1 here)
+    /// copies each kernel offset's whole block of an image at once: the block is the input
+    /// plane shifted by `(ky - p) * w + kx - p` entries, so one copy of its valid rows, then
+    /// zeros where a row's shift wrapped into the next (or previous) row and for the rows above
+    /// and below the image. The `small` preset's maps are 2 to 16 wide, so this replaces a
+    /// library copy (and up to two fills) per output row with one per block.
     fn im2col_into(&self, x: &[f32], cols: &mut [f32]) {
         debug_assert_eq!(cols.len(), self.cols_len());
+        let Self { n, c, h, w, k, s, p, oh, ow } = *self;
+        if s != 1 || ow != w {
+            return self.im2col_rows_into(x, cols);
+        }
+        let block = oh * ow;
+        for ky in 0..k {
+            // output rows y with 0 <= y + ky - p < h
+            let y_lo = p.saturating_sub(ky).min(oh);
+            let y_hi = (h + p).saturating_sub(ky).min(oh).max(y_lo);
+            for kx in 0..k {
+                // output columns x with 0 <= x + kx - p < w
+                let x_lo = p.saturating_sub(kx).min(ow);
+                let x_hi = (w + p).saturating_sub(kx).min(ow).max(x_lo);
+                for ci in 0..c {
+                    let row = (ky * k + kx) * c + ci;
+                    for ni in 0..n {
+                        let dst = &mut cols[(row * n + ni) * block..(row * n + ni + 1) * block];
+                        let src = &x[(ni * c + ci) * h * w..(ni * c + ci + 1) * h * w];
+                        if x_lo == x_hi || y_lo == y_hi {
+                            dst.fill(0.0);
+                            continue;
+                        }
+                        dst[..y_lo * ow].fill(0.0);
+                        dst[y_hi * ow..].fill(0.0);
+                        // entries j in [y_lo*ow + x_lo, (y_hi-1)*ow + x_hi) read src[j + shift]
+                        let (j0, j1) = (y_lo * ow + x_lo, (y_hi - 1) * ow + x_hi);
+                        let src0 = (y_lo + ky - p) * w + x_lo + kx - p;
+                        dst[j0..j1].copy_from_slice(&src[src0..src0 + (j1 - j0)]);
+                        // the columns outside [x_lo, x_hi) of the valid rows read padding:
+                        // column by column (a strided loop, not a fill call per row)
+                        for xo in (0..x_lo).chain(x_hi..ow) {
+                            for v in dst[y_lo * ow + xo..y_hi * ow].iter_mut().step_by(ow) {
+                                *v = 0.0;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// [`Im2ColGeom::im2col_into`] output row by output row: any stride and width.
+    fn im2col_rows_into(&self, x: &[f32], cols: &mut [f32]) {
         let (s, ow) = (self.s, self.ow);
         self.for_each_row(|r0, input, x_lo, x_hi| {
             let dst = &mut cols[r0..r0 + ow];
@@ -213,6 +265,40 @@ impl Im2ColGeom {
 /// entries were alike and 1.2x to 1.8x faster than one chunk of the whole batch; 256K and more
 /// were slower.
 const CONV_CHUNK_COLS: usize = 1 << 15;
+
+thread_local! {
+    /// This thread's spare buffers of the training convolution ([`scratch`]).
+    static CONV_SCRATCH: std::cell::RefCell<Vec<Vec<f32>>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// Spare buffers a thread keeps (a backward pass uses five at once).
+const CONV_SCRATCH_KEPT: usize = 8;
+
+/// A buffer of `len` floats for one call of the training convolution, taken from this thread's
+/// spares: its entries hold whatever a previous call left there, so every user writes each
+/// entry before it reads it (im2col and a product without accumulation do). Allocating the
+/// buffers zeroed on every call cost about 9% of the `small` training step's instructions
+/// (callgrind), nearly all of it `calloc`'s memset of memory that was overwritten anyway.
+fn scratch(len: usize) -> Vec<f32> {
+    let mut v = CONV_SCRATCH.with_borrow_mut(Vec::pop).unwrap_or_default();
+    if v.len() < len {
+        v.resize(len, 0.0);
+    } else {
+        v.truncate(len);
+    }
+    v
+}
+
+/// Gives buffers from [`scratch`] back to this thread's spares.
+fn keep_scratch<const N: usize>(bufs: [Vec<f32>; N]) {
+    CONV_SCRATCH.with_borrow_mut(|pool| {
+        for b in bufs {
+            if pool.len() < CONV_SCRATCH_KEPT && b.capacity() > 0 {
+                pool.push(b);
+            }
+        }
+    });
+}
 
 /// `dst (cols, rows) = src (rows, cols)^T`, both row-major.
 fn transpose_into(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) {
@@ -504,8 +590,8 @@ impl ConvOp {
         let (kk, p, plane) = (g.k * g.k * g.c, g.oh * g.ow, g.c * g.h * g.w);
         let w_mat = self.w_mat(w, o);
         let chunk = g.images_per_chunk();
-        let mut cols = vec![0f32; kk * chunk * p];
-        let mut prod = vec![0f32; o * chunk * p];
+        let mut cols = scratch(kk * chunk * p);
+        let mut prod = scratch(o * chunk * p);
         // written in order, chunk after chunk: (n, o, p)
         let mut out = Vec::with_capacity(g.n * o * p);
         for n0 in (0..g.n).step_by(chunk) {
@@ -523,6 +609,7 @@ impl ConvOp {
                 }
             }
         }
+        keep_scratch([cols, prod]);
         Ok((CpuStorage::F32(out), Shape::from((g.n, o, g.oh, g.ow))))
     }
 
@@ -564,14 +651,14 @@ impl ConvOp {
         let chunk = g.images_per_chunk();
         let hw = g.h * g.w;
         let (mut g_cols, mut dx_prod) = match dx_geom {
-            Some(_) => (vec![0f32; k * k * o * chunk * hw], vec![0f32; c * chunk * hw]),
+            Some(_) => (scratch(k * k * o * chunk * hw), scratch(c * chunk * hw)),
             None => (Vec::new(), Vec::new()),
         };
         // the chunk's gradient as (o, nc*p); a one-image chunk reads it in place
-        let mut g_t = if chunk > 1 { vec![0f32; o * chunk * p] } else { Vec::new() };
+        let mut g_t = if chunk > 1 { scratch(o * chunk * p) } else { Vec::new() };
         // the gradient transposed, (nc*p, o): dW^T (kk, o) += cols (kk, np) @ g^T (np, o)
-        let mut g_tt = vec![0f32; o * chunk * p];
-        let mut cols = vec![0f32; kk * chunk * p];
+        let mut g_tt = scratch(o * chunk * p);
+        let mut cols = scratch(kk * chunk * p);
         let mut db = vec![0f32; o];
         let mut dw_t = vec![0f32; kk * o];
         let mut dx = if want_dx { vec![0f32; g.n * plane] } else { Vec::new() };
@@ -632,6 +719,7 @@ impl ConvOp {
                 }
             })
         })??;
+        keep_scratch([g_cols, dx_prod, g_t, g_tt, cols]);
         let mut dw = vec![0f32; o * kk];
         for oc in 0..o {
             for ci in 0..c {
@@ -803,6 +891,50 @@ mod tests {
             let t = Tensor::from_vec(bumped, x.dims(), x.device()).unwrap();
             let d = loss(&t) - base;
             assert!((d - g[i]).abs() < 1e-3 * g[i].abs().max(1.0), "entry {i}: {d} vs {}", g[i]);
+        }
+    }
+
+    #[test]
+    fn im2col_writes_every_entry_as_a_direct_gather_does() {
+        // the block copy (stride 1, width kept) and the row path, against the definition
+        for (n, c, h, w, k, s, p) in [
+            (2, 3, 5, 6, 3, 1, 1),
+            (1, 2, 1, 1, 3, 1, 1),
+            (2, 2, 4, 3, 1, 1, 0),
+            (1, 3, 6, 6, 5, 1, 2),
+            (2, 2, 5, 4, 3, 1, 0),
+            (1, 2, 4, 5, 3, 1, 2),
+            (2, 3, 7, 6, 3, 2, 1),
+            (1, 1, 2, 7, 3, 1, 1),
+        ] {
+            let (oh, ow) = ((h + 2 * p - k) / s + 1, (w + 2 * p - k) / s + 1);
+            let g = Im2ColGeom { n, c, h, w, k, s, p, oh, ow };
+            let x: Vec<f32> = (0..n * c * h * w).map(|i| i as f32 + 1.0).collect();
+            let mut cols = vec![f32::NAN; g.cols_len()];
+            g.im2col_into(&x, &mut cols);
+            for ky in 0..k {
+                for kx in 0..k {
+                    for ci in 0..c {
+                        for ni in 0..n {
+                            for y in 0..oh {
+                                for xo in 0..ow {
+                                    let (iy, ix) =
+                                        ((s * y + ky) as isize - p as isize, (s * xo + kx) as isize - p as isize);
+                                    let inside = (0..h as isize).contains(&iy) && (0..w as isize).contains(&ix);
+                                    let want = if inside {
+                                        x[((ni * c + ci) * h + iy as usize) * w + ix as usize]
+                                    } else {
+                                        0.0
+                                    };
+                                    let row = (ky * k + kx) * c + ci;
+                                    let got = cols[((row * n + ni) * oh + y) * ow + xo];
+                                    assert_eq!(got, want, "{:?} at ky {ky} kx {kx} c {ci} n {ni} y {y} x {xo}", g);
+                                }
+                            }
+                        }
+                    }
+                }
+            }
         }
     }
 
