@@ -99,6 +99,18 @@ struct Im2ColGeom {
     ow: usize,
 }
 
+/// The outputs `lo..hi` (of `out`) whose input `s * i + kofs - p` lies inside `0..size`, for a
+/// kernel offset `kofs`; `(0, 0)` when none does.
+fn inside_range(kofs: usize, s: usize, p: usize, size: usize, out: usize) -> (usize, usize) {
+    let lo = p.saturating_sub(kofs).div_ceil(s);
+    let hi = if size + p > kofs { ((size + p - kofs - 1) / s + 1).min(out) } else { 0 };
+    if lo < hi {
+        (lo, hi)
+    } else {
+        (0, 0)
+    }
+}
+
 impl Im2ColGeom {
     /// Calls `f(row_start, input_start, x_lo, x_hi)` for every output row of every column row
     /// (columns `(k*k*c, n*oh*ow)`, rows `(ky, kx, c)`): the row is entries `row_start..row_start
@@ -108,10 +120,7 @@ impl Im2ColGeom {
         let Self { n, c, h, w, k, s, p, oh, ow } = *self;
         for ky in 0..k {
             for kx in 0..k {
-                // output columns x with 0 <= s*x + kx - p < w
-                let x_lo = (p.saturating_sub(kx)).div_ceil(s);
-                let x_hi = if w + p > kx { ((w + p - kx - 1) / s + 1).min(ow) } else { 0 };
-                let (x_lo, x_hi) = if x_lo < x_hi { (x_lo, x_hi) } else { (0, 0) };
+                let (x_lo, x_hi) = inside_range(kx, s, p, w, ow);
                 for ci in 0..c {
                     let row = (ky * k + kx) * c + ci;
                     for ni in 0..n {
@@ -161,13 +170,9 @@ impl Im2ColGeom {
         }
         let block = oh * ow;
         for ky in 0..k {
-            // output rows y with 0 <= y + ky - p < h
-            let y_lo = p.saturating_sub(ky).min(oh);
-            let y_hi = (h + p).saturating_sub(ky).min(oh).max(y_lo);
+            let (y_lo, y_hi) = inside_range(ky, 1, p, h, oh);
             for kx in 0..k {
-                // output columns x with 0 <= x + kx - p < w
-                let x_lo = p.saturating_sub(kx).min(ow);
-                let x_hi = (w + p).saturating_sub(kx).min(ow).max(x_lo);
+                let (x_lo, x_hi) = inside_range(kx, 1, p, w, ow);
                 for ci in 0..c {
                     let row = (ky * k + kx) * c + ci;
                     for ni in 0..n {
