@@ -305,12 +305,20 @@ fn keep_scratch<const N: usize>(bufs: [Vec<f32>; N]) {
     });
 }
 
-/// `dst (cols, rows) = src (rows, cols)^T`, both row-major.
+/// `dst (cols, rows) = src (rows, cols)^T`, both row-major, in 16x16 tiles (a row-by-row
+/// copy writes every cache line of `dst` once per source row: 1.4% of the `small` training
+/// step in a profile).
 fn transpose_into(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) {
+    const TILE: usize = 16;
     debug_assert!(src.len() >= rows * cols && dst.len() >= rows * cols);
-    for (r, row) in src.chunks_exact(cols).take(rows).enumerate() {
-        for (j, &v) in row.iter().enumerate() {
-            dst[j * rows + r] = v;
+    for r0 in (0..rows).step_by(TILE) {
+        for c0 in (0..cols).step_by(TILE) {
+            let c1 = (c0 + TILE).min(cols);
+            for r in r0..(r0 + TILE).min(rows) {
+                for (j, &v) in (c0..c1).zip(&src[r * cols + c0..r * cols + c1]) {
+                    dst[j * rows + r] = v;
+                }
+            }
         }
     }
 }
@@ -336,7 +344,18 @@ struct ConvOp(Im2ColGeom);
 /// window (the outputs that reach its non-zero bounding box) is computed, in the forward pass
 /// and in `dW` (the columns outside are zero and add nothing). The masked node images of
 /// VIRL are mostly zero, which makes the stem's columns a small fraction of the dense ones.
-struct WindowedConvOp(Im2ColGeom);
+/// The second field is `Some` when a forward pass should keep its columns for the backward
+/// pass (a kernel that trains).
+struct WindowedConvOp(Im2ColGeom, Option<KeptColumns>);
+
+/// A stem forward pass's windows and columns, held for its backward pass (`None` until the
+/// forward pass ran, and again once the backward pass took them).
+type KeptColumns = std::sync::Mutex<Option<(Vec<Window>, Vec<f32>)>>;
+
+/// The most column entries (floats, 256 MiB) a [`WindowedConvOp`] keeps from its forward pass
+/// for its backward pass; larger ones are gathered again. Keeping them removed a second
+/// gather of every window (about 4% of the `small` training step).
+const WINDOWED_KEPT_COLS: usize = 1 << 26;
 
 impl WindowedConvOp {
     /// Each image's output window and the columns `(k*k*c, total)` of all windows, rows
@@ -423,6 +442,9 @@ impl WindowedConvOp {
                 off += win.area();
             }
         }
+        if let Some(kept) = self.1.as_ref().filter(|_| cols.len() <= WINDOWED_KEPT_COLS) {
+            *kept.lock().map_err(|_| candle_core::Error::Msg("conv: poisoned columns".into()))? = Some((windows, cols));
+        }
         Ok((CpuStorage::F32(out), Shape::from((g.n, o, g.oh, g.ow))))
     }
 
@@ -431,7 +453,11 @@ impl WindowedConvOp {
         let g = self.0;
         let (o, c, k, _) = w.dims4()?;
         let (kk, p) = (k * k * c, g.oh * g.ow);
-        let (windows, cols) = with_values(x, |xv| self.windows_and_cols(xv))?;
+        let kept = self.1.as_ref().and_then(|k| k.lock().ok()?.take());
+        let (windows, cols) = match kept {
+            Some(kept) => kept,
+            None => with_values(x, |xv| self.windows_and_cols(xv))?,
+        };
         let total: usize = windows.iter().map(Window::area).sum();
         // the gradient at the windows' positions, (o, total), and db over every position
         let (g_win, db) = with_values(grad, |gv| {
@@ -673,9 +699,13 @@ impl ConvOp {
                     let gc = g.with_images(chunk.min(g.n - n0));
                     let np = gc.n * p;
                     let cols = &mut cols[..kk * np];
-                    for ni in 0..gc.n {
-                        for (oc, d) in db.iter_mut().enumerate() {
-                            *d += gv[((n0 + ni) * o + oc) * p..((n0 + ni) * o + oc + 1) * p].iter().sum::<f32>();
+                    // (the ResNet's convolutions have no bias: 1.4% of the `small` step summed
+                    // a gradient nobody used)
+                    if with_bias {
+                        for ni in 0..gc.n {
+                            for (oc, d) in db.iter_mut().enumerate() {
+                                *d += gv[((n0 + ni) * o + oc) * p..((n0 + ni) * o + oc + 1) * p].iter().sum::<f32>();
+                            }
                         }
                     }
                     // g_t (o, nc*p) from grad (nc, o, p): one image's gradient already is
@@ -845,11 +875,13 @@ impl Conv2d {
             let (x, w) = (xs.contiguous()?, self.weight.contiguous()?);
             // an input without gradient (the images): only the windows its non-zeros reach
             let windowed = !xs.track_op();
+            // the windows' columns kept for a backward pass (a kernel that trains)
+            let keep = || self.weight.track_op().then(|| std::sync::Mutex::new(None));
             return match (&self.bias, windowed) {
                 (Some(b), false) => x.apply_op3(&w, &b.contiguous()?, ConvOp(g)),
                 (None, false) => x.apply_op2(&w, ConvOp(g)),
-                (Some(b), true) => x.apply_op3(&w, &b.contiguous()?, WindowedConvOp(g)),
-                (None, true) => x.apply_op2(&w, WindowedConvOp(g)),
+                (Some(b), true) => x.apply_op3(&w, &b.contiguous()?, WindowedConvOp(g, keep())),
+                (None, true) => x.apply_op2(&w, WindowedConvOp(g, keep())),
             };
         }
         let cols = self.cols_by_views(xs, g)?;

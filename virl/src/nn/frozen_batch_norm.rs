@@ -114,22 +114,28 @@ impl AffineAct {
             candle_core::bail!("affine act: {c} channels, {} scale/shift values", ss.len());
         }
         let hw = h * w;
-        let mut y = vec![0f32; x.len()];
-        for (p, (yp, xp)) in y.chunks_exact_mut(hw).zip(x.chunks_exact(hw)).enumerate() {
+        // written plane by plane (no zeroed allocation first)
+        let mut y = Vec::with_capacity(x.len());
+        for (p, xp) in x.chunks_exact(hw).enumerate() {
             let (sc, sh) = (ss[p % c], ss[c + p % c]);
+            let relu = self.relu;
             match res {
-                Some(r) => {
-                    for ((yv, xv), rv) in yp.iter_mut().zip(xp).zip(&r[p * hw..(p + 1) * hw]) {
-                        let z = xv * sc + sh + rv;
-                        *yv = if self.relu { z.max(0.0) } else { z };
+                Some(r) => y.extend(xp.iter().zip(&r[p * hw..(p + 1) * hw]).map(|(xv, rv)| {
+                    let z = xv * sc + sh + rv;
+                    if relu {
+                        z.max(0.0)
+                    } else {
+                        z
                     }
-                }
-                None => {
-                    for (yv, xv) in yp.iter_mut().zip(xp) {
-                        let z = xv * sc + sh;
-                        *yv = if self.relu { z.max(0.0) } else { z };
+                })),
+                None => y.extend(xp.iter().map(|xv| {
+                    let z = xv * sc + sh;
+                    if relu {
+                        z.max(0.0)
+                    } else {
+                        z
                     }
-                }
+                })),
             }
         }
         Ok((CpuStorage::F32(y), shape.clone()))
@@ -173,53 +179,66 @@ impl AffineAct {
         c: usize,
         hw: usize,
     ) -> (Vec<f32>, Vec<f32>, Option<Vec<f32>>) {
-        let mut gx = vec![0f32; xv.len()];
-        let mut gres = rv.map(|_| vec![0f32; xv.len()]);
+        // written plane by plane (no zeroed allocations first)
+        let mut gx = Vec::with_capacity(xv.len());
+        let mut gres = rv.map(|_| Vec::with_capacity(xv.len()));
         let (mut d_scale, mut d_shift) = (vec![0f64; c], vec![0f64; c]);
         for p in 0..xv.len() / hw {
             let ch = p % c;
             let (sc, sh) = (ssv[ch], ssv[c + ch]);
             let span = p * hw..(p + 1) * hw;
-            let (xp, gp, gxp) = (&xv[span.clone()], &g[span.clone()], &mut gx[span.clone()]);
-            let (mut acc_s, mut acc_b) = (0f32, 0f32);
-            // One pass per plane, specialised so the inner loops have no branch on the options.
-            // candle's ReLU gradient: 1 where the input is >= 0.
-            let mut step = |m: f32, xi: f32, d: &mut f32| {
-                *d = m * sc;
-                acc_s += m * xi;
-                acc_b += m;
-                m
-            };
-            match (self.relu, rv, gres.as_mut()) {
-                (true, Some(r), Some(gr)) => {
-                    let it = gxp.iter_mut().zip(&mut gr[span.clone()]).zip(xp).zip(&r[span.clone()]).zip(gp);
-                    for ((((d, gri), &xi), &ri), &gi) in it {
-                        let m = if xi * sc + sh + ri < 0.0 { 0.0 } else { gi };
-                        *gri = step(m, xi, d);
+            let (xp, gp) = (&xv[span.clone()], &g[span.clone()]);
+            // First the gradient through the ReLU, `m`, into `gx`; the residual's gradient is
+            // `m`. candle's ReLU gradient: 1 where the input is >= 0.
+            match (self.relu, rv) {
+                (true, Some(r)) => gx.extend(xp.iter().zip(&r[span.clone()]).zip(gp).map(|((&xi, &ri), &gi)| {
+                    if xi * sc + sh + ri < 0.0 {
+                        0.0
+                    } else {
+                        gi
                     }
+                })),
+                (true, None) => {
+                    gx.extend(xp.iter().zip(gp).map(|(&xi, &gi)| if xi * sc + sh < 0.0 { 0.0 } else { gi }))
                 }
-                (false, Some(_), Some(gr)) => {
-                    for (((d, gri), &xi), &gi) in gxp.iter_mut().zip(&mut gr[span.clone()]).zip(xp).zip(gp) {
-                        *gri = step(gi, xi, d);
-                    }
-                }
-                (true, _, _) => {
-                    for ((d, &xi), &gi) in gxp.iter_mut().zip(xp).zip(gp) {
-                        step(if xi * sc + sh < 0.0 { 0.0 } else { gi }, xi, d);
-                    }
-                }
-                (false, _, _) => {
-                    for ((d, &xi), &gi) in gxp.iter_mut().zip(xp).zip(gp) {
-                        step(gi, xi, d);
-                    }
-                }
+                (false, _) => gx.extend_from_slice(gp),
             }
+            if let Some(gr) = gres.as_mut() {
+                gr.extend_from_slice(&gx[span.clone()]);
+            }
+            // then `d scale += sum m x`, `d shift += sum m` and `gx = m * scale`
+            let (acc_s, acc_b) = scale_and_moments(&mut gx[span], xp, sc);
             d_scale[ch] += f64::from(acc_s);
             d_shift[ch] += f64::from(acc_b);
         }
         let gss: Vec<f32> = d_scale.iter().chain(&d_shift).map(|&v| v as f32).collect();
         (gx, gss, gres)
     }
+}
+
+/// Returns `(sum m x, sum m)` over a plane and scales `m` by `scale` in place. The sums run in
+/// eight interleaved lanes (entry `i` into lane `i % 8`, then the lanes in turn: a fixed
+/// order), which the compiler vectorises; one running sum per plane was a chain of dependent
+/// additions, 3.6% of the `small` training step.
+fn scale_and_moments(m: &mut [f32], x: &[f32], scale: f32) -> (f32, f32) {
+    const LANES: usize = 8;
+    let (mut sx, mut s1) = ([0f32; LANES], [0f32; LANES]);
+    let mut mc = m.chunks_exact_mut(LANES);
+    let mut xc = x.chunks_exact(LANES);
+    for (mm, xx) in (&mut mc).zip(&mut xc) {
+        for k in 0..LANES {
+            sx[k] += mm[k] * xx[k];
+            s1[k] += mm[k];
+            mm[k] *= scale;
+        }
+    }
+    // the tail (the whole plane of a map smaller than 3x3) in lanes too
+    for (k, (mm, &xx)) in mc.into_remainder().iter_mut().zip(xc.remainder()).enumerate() {
+        sx[k] += *mm * xx;
+        s1[k] += *mm;
+        *mm *= scale;
+    }
+    (sx.iter().sum(), s1.iter().sum())
 }
 
 impl CustomOp2 for AffineAct {

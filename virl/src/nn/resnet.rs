@@ -136,34 +136,125 @@ impl Module for BasicBlock {
 
 /// torch's `MaxPool2d(3, 2, 1)` on the CPU: forward and backward in plain loops. The gradient
 /// of each output goes to the first maximum of its window in row-major order, as in torch.
-struct MaxPool3x3S2P1;
+/// The forward pass of an input that tracks gradients keeps each output's argmax (as torch's
+/// `max_pool2d_with_indices` does), so the backward pass is one scatter instead of a second
+/// search of every window.
+struct MaxPool3x3S2P1 {
+    /// `Some` when the forward pass should keep the argmax for the backward pass.
+    argmax: Option<std::sync::Mutex<Vec<u32>>>,
+}
 
 /// Output size of the pool along one side.
 fn pool_out(size: usize) -> usize {
     size.div_ceil(2)
 }
 
-/// Calls `f(out_index, in_index_of_window_max)` for every output of a contiguous
-/// `(n, c, h, w)` input.
-fn pool_argmax(x: &[f32], n_c: usize, h: usize, w: usize, mut f: impl FnMut(usize, usize, f32)) {
+/// Writes every output of a contiguous `(n, c, h, w)` input into `out` (`n*c*oh*ow`) and,
+/// when given, the input index of its window's first maximum (row-major; a NaN wins, the
+/// last one when several) into `argmax`. A plane without NaN takes [`pool_plane_separable`],
+/// the others [`pool_plane_search`]; both give the same values and indices.
+fn pool_argmax(x: &[f32], n_c: usize, h: usize, w: usize, out: &mut [f32], mut argmax: Option<&mut [u32]>) {
     let (oh, ow) = (pool_out(h), pool_out(w));
+    let mut rows_max = Vec::new();
     for plane in 0..n_c {
         let base = plane * h * w;
-        for oy in 0..oh {
-            let rows = (2 * oy).saturating_sub(1)..(2 * oy + 2).min(h);
-            for ox in 0..ow {
-                let cols = (2 * ox).saturating_sub(1)..(2 * ox + 2).min(w);
-                let mut best = (base + rows.start * w + cols.start, f32::NEG_INFINITY);
-                for r in rows.clone() {
-                    for c in cols.clone() {
-                        let i = base + r * w + c;
-                        if x[i] > best.1 || x[i].is_nan() {
-                            best = (i, x[i]);
-                        }
+        let xp = &x[base..base + h * w];
+        let out_p = &mut out[plane * oh * ow..(plane + 1) * oh * ow];
+        let am = argmax.as_deref_mut().map(|am| &mut am[plane * oh * ow..(plane + 1) * oh * ow]);
+        if xp.iter().fold(false, |any, v| any | v.is_nan()) {
+            pool_plane_search(xp, h, w, out_p, am, base);
+        } else {
+            pool_plane_separable(xp, h, w, out_p, am, base, &mut rows_max);
+        }
+    }
+}
+
+/// The larger of `a` and `b`, `a` when they are equal (one `maxss`, no branch): the window's
+/// first maximum keeps its place as it does in [`pool_plane_search`].
+#[inline(always)]
+fn first_max(a: f32, b: f32) -> f32 {
+    if b > a {
+        b
+    } else {
+        a
+    }
+}
+
+/// One plane `(h, w)` window by window in row-major order: `v > best || v.is_nan()`, torch's
+/// rule (and its handling of NaN).
+fn pool_plane_search(xp: &[f32], h: usize, w: usize, out: &mut [f32], mut argmax: Option<&mut [u32]>, base: usize) {
+    let (oh, ow) = (pool_out(h), pool_out(w));
+    for oy in 0..oh {
+        let (r_lo, r_hi) = ((2 * oy).saturating_sub(1), (2 * oy + 2).min(h));
+        for ox in 0..ow {
+            let (c_lo, c_hi) = ((2 * ox).saturating_sub(1), (2 * ox + 2).min(w));
+            let (mut bi, mut bv) = (r_lo * w + c_lo, f32::NEG_INFINITY);
+            for r in r_lo..r_hi {
+                for (j, &v) in xp[r * w + c_lo..r * w + c_hi].iter().enumerate() {
+                    if v > bv || v.is_nan() {
+                        (bi, bv) = (r * w + c_lo + j, v);
                     }
                 }
-                f((plane * oh + oy) * ow + ox, best.0, best.1);
             }
+            out[oy * ow + ox] = bv;
+            if let Some(am) = argmax.as_deref_mut() {
+                am[oy * ow + ox] = (base + bi) as u32;
+            }
+        }
+    }
+}
+
+/// One NaN-free plane in two passes of [`first_max`]: each input row's maximum over the
+/// three columns of every window (`rows_max`, `(h, ow)`), then over a window's three rows,
+/// which runs along whole output rows (vectorised). The value is the window's first maximum
+/// in row-major order; its index, when asked for, is the first entry of the window equal to
+/// it. A window search per output with a branch per entry (ties everywhere after a ReLU) was
+/// 6% of the `small` training step.
+fn pool_plane_separable(
+    xp: &[f32],
+    h: usize,
+    w: usize,
+    out: &mut [f32],
+    argmax: Option<&mut [u32]>,
+    base: usize,
+    rows_max: &mut Vec<f32>,
+) {
+    let (oh, ow) = (pool_out(h), pool_out(w));
+    rows_max.clear();
+    for row in xp.chunks_exact(w) {
+        // window 0: columns 0..min(2, w); window ox >= 1: 2ox-1, 2ox and 2ox+1 when < w
+        rows_max.push(if w > 1 { first_max(row[0], row[1]) } else { row[0] });
+        for ox in 1..ow {
+            let m = first_max(row[2 * ox - 1], row[2 * ox]);
+            rows_max.push(if 2 * ox + 1 < w { first_max(m, row[2 * ox + 1]) } else { m });
+        }
+    }
+    for oy in 0..oh {
+        let (r_lo, r_hi) = ((2 * oy).saturating_sub(1), (2 * oy + 2).min(h));
+        let o = &mut out[oy * ow..(oy + 1) * ow];
+        o.copy_from_slice(&rows_max[r_lo * ow..(r_lo + 1) * ow]);
+        for r in r_lo + 1..r_hi {
+            for (ov, &rv) in o.iter_mut().zip(&rows_max[r * ow..(r + 1) * ow]) {
+                *ov = first_max(*ov, rv);
+            }
+        }
+    }
+    let Some(am) = argmax else { return };
+    for oy in 0..oh {
+        let (r_lo, r_hi) = ((2 * oy).saturating_sub(1), (2 * oy + 2).min(h));
+        for ox in 0..ow {
+            let (c_lo, c_hi) = ((2 * ox).saturating_sub(1), (2 * ox + 2).min(w));
+            let best = out[oy * ow + ox];
+            let mut at = r_lo * w + c_lo;
+            'window: for r in r_lo..r_hi {
+                for c in c_lo..c_hi {
+                    if xp[r * w + c] == best {
+                        at = r * w + c;
+                        break 'window;
+                    }
+                }
+            }
+            am[oy * ow + ox] = (base + at) as u32;
         }
     }
 }
@@ -185,22 +276,39 @@ impl candle_core::CustomOp1 for MaxPool3x3S2P1 {
             candle_core::bail!("max pool: contiguous input only");
         };
         let (n, c, h, w) = layout.shape().dims4()?;
-        let mut out = vec![0f32; n * c * pool_out(h) * pool_out(w)];
-        pool_argmax(&v[a..b], n * c, h, w, |o, _, m| out[o] = m);
+        let len = n * c * pool_out(h) * pool_out(w);
+        let mut out = vec![0f32; len];
+        let mut argmax = self.argmax.as_ref().map(|_| vec![0u32; len]);
+        pool_argmax(&v[a..b], n * c, h, w, &mut out, argmax.as_deref_mut());
+        if let (Some(kept), Some(argmax)) = (&self.argmax, argmax) {
+            *kept.lock().map_err(|_| candle_core::Error::Msg("max pool: poisoned argmax".into()))? = argmax;
+        }
         let shape = candle_core::Shape::from((n, c, pool_out(h), pool_out(w)));
         Ok((candle_core::CpuStorage::F32(out), shape))
     }
 
     fn bwd(&self, arg: &Tensor, _res: &Tensor, grad: &Tensor) -> candle_core::Result<Option<Tensor>> {
         let (n, c, h, w) = arg.dims4()?;
-        // the input and the gradient read in place (no copies)
-        let gx = with_values(arg, |x| {
-            with_values(grad, |g| {
-                let mut gx = vec![0f32; x.len()];
-                pool_argmax(x, n * c, h, w, |o, i, _| gx[i] += g[o]);
-                gx
-            })
-        })??;
+        let out_len = n * c * pool_out(h) * pool_out(w);
+        let kept = self.argmax.as_ref().and_then(|m| m.lock().ok());
+        let searched: Vec<u32>;
+        let argmax: &[u32] = match kept.as_deref().filter(|am| am.len() == out_len) {
+            Some(am) => am,
+            // no argmax kept (a forward pass that tracked no gradient): search the windows again
+            None => {
+                let mut am = vec![0u32; out_len];
+                with_values(arg, |x| pool_argmax(x, n * c, h, w, &mut vec![0f32; out_len], Some(&mut am)))?;
+                searched = am;
+                &searched
+            }
+        };
+        let gx = with_values(grad, |g| {
+            let mut gx = vec![0f32; n * c * h * w];
+            for (&i, &gv) in argmax.iter().zip(g) {
+                gx[i as usize] += gv;
+            }
+            gx
+        })?;
         Ok(Some(Tensor::from_vec(gx, (n, c, h, w), arg.device())?))
     }
 }
@@ -214,8 +322,10 @@ impl candle_core::CustomOp1 for MaxPool3x3S2P1 {
 /// maximum); elsewhere the elementwise maximum of the nine stride-2 shifted views of the
 /// padded input, differentiated by candle (ties split the gradient evenly).
 pub(crate) fn max_pool_3x3_s2_p1(xs: &Tensor) -> candle_core::Result<Tensor> {
-    if xs.device().is_cpu() && xs.dtype() == candle_core::DType::F32 {
-        xs.contiguous()?.apply_op1(MaxPool3x3S2P1)
+    // u32 argmax indices: inputs of fewer than 2^32 values (16 GiB of f32)
+    if xs.device().is_cpu() && xs.dtype() == candle_core::DType::F32 && xs.elem_count() <= u32::MAX as usize {
+        let argmax = xs.track_op().then(|| std::sync::Mutex::new(Vec::new()));
+        xs.contiguous()?.apply_op1(MaxPool3x3S2P1 { argmax })
     } else {
         max_pool_by_views(xs)
     }
@@ -402,6 +512,50 @@ mod tests {
             want[15] = 1.0;
             assert_eq!(g, want);
         }
+    }
+
+    #[test]
+    fn separable_pool_gives_the_window_search_values_and_indices_to_the_bit() {
+        // values from a small set (ties everywhere, both zeros, -inf) over odd and even sizes
+        let set = [0.0f32, -0.0, 1.0, 2.0, f32::NEG_INFINITY, -3.0];
+        let mut state = 12345u64;
+        for (h, w) in [(1, 1), (1, 4), (3, 1), (2, 2), (5, 7), (8, 8), (9, 6), (16, 16), (32, 33)] {
+            for _ in 0..20 {
+                let xp: Vec<f32> = (0..h * w)
+                    .map(|_| {
+                        state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                        set[(state >> 33) as usize % set.len()]
+                    })
+                    .collect();
+                let len = pool_out(h) * pool_out(w);
+                let (mut v1, mut v2) = (vec![9f32; len], vec![9f32; len]);
+                let (mut i1, mut i2) = (vec![0u32; len], vec![0u32; len]);
+                pool_plane_search(&xp, h, w, &mut v1, Some(&mut i1), 7);
+                pool_plane_separable(&xp, h, w, &mut v2, Some(&mut i2), 7, &mut Vec::new());
+                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&v1), bits(&v2), "{h}x{w} {xp:?}");
+                assert_eq!(i1, i2, "{h}x{w} {xp:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_nan_wins_its_window_as_in_torch() {
+        // the NaN plane takes the window search: NaN out, its index; the other plane is plain
+        let mut data = vec![1f32; 2 * 16];
+        data[5] = f32::NAN;
+        data[16 + 10] = 4.0;
+        let x = Var::from_vec(data, (1, 2, 4, 4), &Device::Cpu).unwrap();
+        let y = max_pool_3x3_s2_p1(x.as_tensor()).unwrap();
+        let v = y.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        // windows of (1, 1): all four reach row 1, column 1
+        assert!(v[..4].iter().all(|v| v.is_nan()), "{v:?}");
+        assert_eq!(&v[4..], &[1.0, 1.0, 1.0, 4.0]);
+        let g = y.sum_all().unwrap().backward().unwrap();
+        let g = g.get(&x).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        assert_eq!(g[5], 4.0);
+        assert_eq!(g[16 + 10], 1.0);
+        assert_eq!(g.iter().sum::<f32>(), 8.0);
     }
 
     #[test]
