@@ -201,3 +201,67 @@ def test_ray_gives_the_same_numbers_as_the_local_pool(local_run: Path, tmp_path:
     assert ray_numbers and set(ray_numbers) <= set(local)
     for sid, value in ray_numbers.items():
         assert value == local[sid], sid
+
+
+def cli(*args: str) -> subprocess.CompletedProcess[str]:
+    cmd = [sys.executable, "-m", "virl.bench", *args]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=600, check=False)
+
+
+def test_collected_results_report_alike_and_rebuild_what_a_pending_stage_needs(
+    local_run: Path, tmp_path: Path
+) -> None:
+    dest = tmp_path / "collected"
+    grid = json.loads((local_run / "grid.json").read_text())
+    done = results(local_run)
+    # A SAC stage of a learned reward: it needs a pretraining, which needs the demos.
+    target = next(
+        sid for sid in sorted(done) if sid.startswith("sac/") and any(
+            d.startswith("pretrain/") for d in grid["stages"][sid]["deps"]
+        )
+    )  # fmt: skip
+    # dest holds that stage unfinished (a run that stopped): it is moved aside, not lost.
+    (dest / target).mkdir(parents=True)
+    (dest / target / "partial.txt").write_text("unfinished work")
+
+    assert "no grid.json" in cli("collect", str(tmp_path / "nothing"), "--into", str(dest)).stderr
+    got = cli("collect", str(local_run), "--into", str(dest), "--results-only")
+    assert got.returncode == 0, got.stderr[-3000:]
+    summary = json.loads(got.stdout.strip().splitlines()[-1])
+    assert summary["copied"] == len(done) and summary["already_done"] == 0
+    aside = list((dest / target).parent.glob(f"{(dest / target).name}.unfinished-*"))
+    assert len(aside) == 1 and (aside[0] / "partial.txt").read_text() == "unfinished work"
+    # Only the files the report reads, and the marker.
+    files = {str(p.relative_to(dest / sid)) for sid in done for p in (dest / sid).rglob("*") if p.is_file()}
+    assert files <= {"stage.json", "result.json", "run/metrics.csv", "results_only.json"}, files
+    assert not list(dest.glob("pretrain/*/encoder"))
+    # Collecting again copies nothing.
+    again = json.loads(cli("collect", str(local_run), "--into", str(dest)).stdout.strip().splitlines()[-1])
+    assert again["copied"] == 0 and again["already_done"] == len(done)
+
+    # The report of the collected folder has the same numbers as the original's.
+    assert cli("report", str(dest)).returncode == 0
+    assert cli("report", str(local_run)).returncode == 0
+    for name in ("curves.csv", "final_scores.csv", "reward_quality.csv", "reward_quality.md"):
+        assert (dest / "report" / name).read_text() == (local_run / "report" / name).read_text(), name
+
+    # The SAC stage did not finish here: its pretraining and the demos have results only, so the
+    # run rebuilds them first; the rebuilt encoder and the SAC curve equal the original's.
+    import shutil
+
+    shutil.rmtree(dest / target)
+    dry = bench(dest, "--dry-run")
+    assert dry.returncode == 0, dry.stderr[-3000:]
+    rebuilt = [line.split()[1] for line in dry.stdout.splitlines() if line.startswith("rebuild")]
+    assert any(r.startswith("pretrain/") for r in rebuilt) and any(r.startswith("demos/") for r in rebuilt)
+    proc = bench(dest, "--no-progress")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert f'"done_now": {len(rebuilt) + 1}' in proc.stdout, proc.stdout
+    assert json.loads((dest / target / "result.json").read_text())["curve"] == done[target]["curve"]
+    for sid in rebuilt:
+        assert (dest / sid / "result.collected.json").is_file()
+        assert not (dest / sid / "results_only.json").exists()
+        if sid.startswith("pretrain/"):
+            new = load_file(dest / sid / "encoder" / "encoder.safetensors")
+            old = load_file(local_run / sid / "encoder" / "encoder.safetensors")
+            assert {k: v.tobytes() for k, v in new.items()} == {k: v.tobytes() for k, v in old.items()}

@@ -4,6 +4,7 @@
         --embodiments long_stick,medium_stick --seeds 3 --budget cpu --out bench/cpu --jobs 2
     virl-bench run ... --executor ray [--ray-address auto]
     virl-bench report bench/cpu
+    virl-bench collect other-machine/bench/cpu --into bench/cpu [--results-only]
 
 ``run`` expands the grid into stages, skips the finished ones, runs the rest (resuming what
 they had written) and writes the report; a failed stage is reported and its dependents are
@@ -21,9 +22,10 @@ import time
 from pathlib import Path
 from typing import Any
 
+from virl.bench.collect import collect, is_results_only, reopen
 from virl.bench.executors import Event, LocalExecutor, RayExecutor
 from virl.bench.grid import EMBODIMENTS, Cell, Plan, expand, load_grid
-from virl.bench.store import Stage, read_json, write_json_atomic
+from virl.bench.store import Stage, write_grid_json
 from virl.errors import ConfigError, VirlError
 from virl.folder_lock import FolderLock
 
@@ -62,6 +64,18 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     r.add_argument("--dry-run", action="store_true", help="list the stages and their status, run nothing")
     rep = sub.add_parser("report", help="write the CSVs, figures and summary of a benchmark folder")
     rep.add_argument("out", type=Path)
+    col = sub.add_parser(
+        "collect",
+        help="copy the finished stages of benchmark folders into one (grids run in parts elsewhere)",
+    )
+    col.add_argument("sources", nargs="+", type=Path, metavar="SRC", help="benchmark folders")
+    col.add_argument("--into", type=Path, required=True, help="the benchmark folder they go into")
+    col.add_argument(
+        "--results-only",
+        action="store_true",
+        help="only each stage's config, result and SAC metrics (small; a later run rebuilds the "
+        "files a pending stage needs)",
+    )
     return p.parse_args(argv)
 
 
@@ -108,26 +122,6 @@ class _Progress:
         self.log.close()
 
 
-def _cell_key(c: dict[str, Any]) -> tuple[Any, ...]:
-    return (c["task"], c["method"], c["embodiment"], c["seed"], c["missed_detection_p"])
-
-
-def _merge_cells(root: Path, new: list[dict[str, Any]], stages: list[Stage], budget: str) -> None:
-    """``grid.json``: every cell and stage any run put in this folder (a later run with another
-    grid adds to it), so the report covers the folder."""
-    path = root / "grid.json"
-    old = read_json(path) if path.is_file() else {"cells": [], "stages": {}, "budgets": []}
-    cells = {_cell_key(c): c for c in old["cells"]}
-    for c in new:
-        # A cell keeps the stages of earlier runs that this run does not name (`--only`).
-        prev = cells.get(_cell_key(c), {"stages": {}})
-        cells[_cell_key(c)] = {**c, "stages": {**prev["stages"], **c["stages"]}}
-    all_stages = dict(old["stages"])
-    all_stages.update({s.id: s.to_dict() for s in stages})
-    budgets = sorted(set(old.get("budgets", [])) | {budget})
-    write_json_atomic(path, {"cells": list(cells.values()), "stages": all_stages, "budgets": budgets})
-
-
 def only(plan: Plan, kinds: list[str]) -> Plan:
     """The plan's stages of ``kinds`` and the stages they depend on; each cell keeps the stages
     that remain."""
@@ -157,6 +151,21 @@ def only(plan: Plan, kinds: list[str]) -> Plan:
     return Plan([s for s in plan.stages if s.id in keep], [c for c in cells if c.stages], plan.budget)
 
 
+def needed_results_only(stages: list[Stage], root: Path) -> set[str]:
+    """The results-only stages (``virl-bench collect --results-only``) whose files a pending
+    stage needs, directly or through another such stage."""
+    by_id = {s.id: s for s in stages}
+    need: set[str] = set()
+    todo = [d for s in stages if s.status(root) != "done" for d in s.deps]
+    while todo:
+        sid = todo.pop()
+        if sid in need or sid not in by_id or not is_results_only(root / sid):
+            continue
+        need.add(sid)
+        todo.extend(by_id[sid].deps)
+    return need
+
+
 def run(args: argparse.Namespace) -> int:
     grid = load_grid(args.config, args.overrides)
     plan = expand(
@@ -174,18 +183,27 @@ def run(args: argparse.Namespace) -> int:
     threads = int(grid["budgets"][args.budget].get("threads", 1))
     jobs = args.jobs or max(1, (os.cpu_count() or 1) // threads)
     status = {s.id: s.status(root) for s in plan.stages}
-    n_done = sum(v == "done" for v in status.values())
+    rebuild = needed_results_only(plan.stages, root)
     if args.dry_run:
         for s in plan.stages:
-            print(f"{status[s.id]:8} {s.id}")
-        print(f"{len(plan.stages)} stages, {n_done} done, {len(plan.cells)} cells")
+            label = "rebuild" if s.id in rebuild else status[s.id]
+            print(f"{label:8} {s.id}")
+        n_done = sum(v == "done" for v in status.values()) - len(rebuild)
+        print(f"{len(plan.stages)} stages, {n_done} done, {len(rebuild)} to rebuild, {len(plan.cells)} cells")
         return 0
     # One `run` per folder at a time; the stages lock their own folders too.
     with FolderLock(root, "benchmark"):
-        _merge_cells(root, [c.to_dict() for c in plan.cells], plan.stages, args.budget)
+        # Collected results whose files a pending stage needs: run again (the same files).
+        for sid in sorted(rebuild):
+            reopen(root / sid)
+        n_done = sum(s.status(root) == "done" for s in plan.stages)
+        write_grid_json(
+            root, [c.to_dict() for c in plan.cells], {s.id: s.to_dict() for s in plan.stages}, [args.budget]
+        )
         progress = _Progress(len(plan.stages), n_done, not args.no_progress, root / "bench.log")
         progress.line(
-            f"grid: {len(plan.stages)} stages ({n_done} done), {len(plan.cells)} cells, "
+            f"grid: {len(plan.stages)} stages ({n_done} done, {len(rebuild)} collected ones rebuilt), "
+            f"{len(plan.cells)} cells, "
             f"budget {args.budget}, executor {args.executor}, {jobs} jobs x {threads} threads, in {root}"
         )
         t0 = time.monotonic()
@@ -223,6 +241,10 @@ def main(argv: list[str] | None = None) -> None:
     try:
         if args.command == "run":
             code = run(args)
+        elif args.command == "collect":
+            got = collect(args.sources, args.into, results_only=args.results_only)
+            print(json.dumps(got.to_dict()))
+            code = 0
         else:
             from virl.bench.report import write_report
 

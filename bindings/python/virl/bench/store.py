@@ -23,7 +23,7 @@ from typing import Any
 
 from virl.atomic_write import write_text_atomic
 
-__all__ = ["HASH_LEN", "Stage", "config_hash", "read_json", "write_json_atomic"]
+__all__ = ["HASH_LEN", "Stage", "config_hash", "read_json", "write_grid_json", "write_json_atomic"]
 
 #: Hex digits of the config hash in a folder name.
 HASH_LEN = 12
@@ -46,6 +46,27 @@ def write_json_atomic(path: Path, value: Any) -> None:
 
 def read_json(path: Path) -> Any:
     return json.loads(path.read_text())
+
+
+def _cell_key(c: dict[str, Any]) -> tuple[Any, ...]:
+    return (c["task"], c["method"], c["embodiment"], c["seed"], c["missed_detection_p"])
+
+
+def write_grid_json(
+    root: Path, cells: list[dict[str, Any]], stages: dict[str, dict[str, Any]], budgets: list[str]
+) -> None:
+    """Merges cells, stages (by id) and budgets into ``root/grid.json``: it keeps every cell
+    and stage any run (or ``collect``) put in the folder, so the report covers the folder. A
+    cell keeps the stages of earlier grids that the new one does not name (``--only``)."""
+    path = root / "grid.json"
+    old = read_json(path) if path.is_file() else {"cells": [], "stages": {}, "budgets": []}
+    merged = {_cell_key(c): c for c in old["cells"]}
+    for c in cells:
+        prev = merged.get(_cell_key(c), {"stages": {}})
+        merged[_cell_key(c)] = {**c, "stages": {**prev["stages"], **c["stages"]}}
+    all_stages = {**old["stages"], **stages}
+    all_budgets = sorted(set(old.get("budgets", [])) | set(budgets))
+    write_json_atomic(path, {"cells": list(merged.values()), "stages": all_stages, "budgets": all_budgets})
 
 
 @dataclass(frozen=True)
