@@ -15,10 +15,14 @@
 //! written in `(n, o, h, w)` order with the bias) whose backward recomputes the columns and
 //! computes `dW = g @ cols^T`, `dx = col2im(W^T @ g)` (skipped for an input without gradient)
 //! and `db`, so the columns and their gradient never become graph tensors. Forward and
-//! backward run over chunks of images whose columns fit in the cache (the buffers are reused
-//! from chunk to chunk and, from call to call, kept as a thread's spares; `dW` accumulates in
-//! the product; a stride-1 im2col that keeps the width copies a whole shifted plane per kernel
-//! offset instead of row by row), and every matrix product reads
+//! backward run over chunks of images whose columns fit in the cache (the buffers are kept as
+//! a thread's spares from call to call; a stride-1 im2col that keeps the width copies a whole
+//! shifted plane per kernel offset instead of row by row). The chunks run in parallel on
+//! rayon's pool when it has several threads, each on one thread: the forward pass's chunks
+//! write their own slabs of the output; the backward pass's chunks form at most 16 groups
+//! (fixed by the shapes, not by the thread count), each accumulating its own `dW` in the
+//! product and writing its images' `dx`, and the groups' `dW` are added in group order, so
+//! the numbers are the same on any machine. Every matrix product reads
 //! row-major operands (`dW^T = cols @ g^T`, `dcols = W^T @ g` with `W^T` and `g^T` copied
 //! transposed), which the gemm crate runs faster than strided, transposed ones; a stride-1
 //! convolution's `dx` is the convolution of `g` with the flipped kernel (no col2im). An input without
@@ -28,10 +32,13 @@
 //! and differentiated by candle. Parameters are `weight (o, c, k, k)` and optional `bias`, as
 //! in candle-nn and torch.
 
+use std::mem::MaybeUninit;
+
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, DType, Layout, Module, Shape, Tensor};
 use candle_nn::VarBuilder;
 
 use crate::error::Result;
+use crate::nn::parallel_tasks::map_tasks;
 use crate::nn::resnet_inference::{matmul, matmul_into, nonzero_window, Window};
 
 /// A square-kernel 2-D convolution with stride and zero padding.
@@ -271,6 +278,10 @@ impl Im2ColGeom {
 /// were slower.
 const CONV_CHUNK_COLS: usize = 1 << 15;
 
+/// The most groups of chunks a training convolution's backward pass sums `dW` over, each
+/// group on one thread (a fixed number, so that the sums do not depend on the thread count).
+const DW_GROUPS: usize = 16;
+
 thread_local! {
     /// This thread's spare buffers of the training convolution ([`scratch`]).
     static CONV_SCRATCH: std::cell::RefCell<Vec<Vec<f32>>> = const { std::cell::RefCell::new(Vec::new()) };
@@ -279,30 +290,33 @@ thread_local! {
 /// Spare buffers a thread keeps (a backward pass uses five at once).
 const CONV_SCRATCH_KEPT: usize = 8;
 
-/// A buffer of `len` floats for one call of the training convolution, taken from this thread's
-/// spares: its entries hold whatever a previous call left there, so every user writes each
+/// Runs `f` on `N` buffers of `lens[i]` floats taken from this thread's spares and gives them
+/// back: their entries hold whatever an earlier user left there, so every user writes each
 /// entry before it reads it (im2col and a product without accumulation do). Allocating the
 /// buffers zeroed on every call cost about 9% of the `small` training step's instructions
-/// (callgrind), nearly all of it `calloc`'s memset of memory that was overwritten anyway.
-fn scratch(len: usize) -> Vec<f32> {
-    let mut v = CONV_SCRATCH.with_borrow_mut(Vec::pop).unwrap_or_default();
-    if v.len() < len {
-        v.resize(len, 0.0);
-    } else {
-        v.truncate(len);
-    }
-    v
-}
-
-/// Gives buffers from [`scratch`] back to this thread's spares.
-fn keep_scratch<const N: usize>(bufs: [Vec<f32>; N]) {
+/// (callgrind), nearly all of it `calloc`'s memset of memory that was overwritten anyway. A
+/// spare only grows (a shorter use takes a prefix), and they go back in the order they are
+/// taken, so the same sequence of uses finds the same buffers again without refilling them.
+fn with_scratch<const N: usize, R>(lens: [usize; N], f: impl FnOnce([&mut [f32]; N]) -> R) -> R {
+    let mut bufs: [Vec<f32>; N] = lens.map(|len| {
+        let mut v = CONV_SCRATCH.with_borrow_mut(Vec::pop).unwrap_or_default();
+        if v.len() < len {
+            v.resize(len, 0.0);
+        }
+        v
+    });
+    let r = {
+        let mut parts = bufs.iter_mut().zip(lens).map(|(b, len)| &mut b[..len]);
+        f(std::array::from_fn(|_| parts.next().expect("one buffer per length")))
+    };
     CONV_SCRATCH.with_borrow_mut(|pool| {
-        for b in bufs {
+        for b in bufs.into_iter().rev() {
             if pool.len() < CONV_SCRATCH_KEPT && b.capacity() > 0 {
                 pool.push(b);
             }
         }
     });
+    r
 }
 
 /// `dst (cols, rows) = src (rows, cols)^T`, both row-major, in 16x16 tiles (a row-by-row
@@ -621,26 +635,39 @@ impl ConvOp {
         let (kk, p, plane) = (g.k * g.k * g.c, g.oh * g.ow, g.c * g.h * g.w);
         let w_mat = self.w_mat(w, o);
         let chunk = g.images_per_chunk();
-        let mut cols = scratch(kk * chunk * p);
-        let mut prod = scratch(o * chunk * p);
-        // written in order, chunk after chunk: (n, o, p)
-        let mut out = Vec::with_capacity(g.n * o * p);
-        for n0 in (0..g.n).step_by(chunk) {
+        let total = g.n * o * p;
+        // Each chunk of images writes its own slab of the output, (nc, o, p), in parallel when
+        // there are threads; every entry is written once (no zeroed allocation first).
+        let mut out: Vec<f32> = Vec::with_capacity(total);
+        let slabs: Vec<(usize, &mut [MaybeUninit<f32>])> = out.spare_capacity_mut()[..total]
+            .chunks_mut(chunk * o * p)
+            .enumerate()
+            .map(|(i, s)| (i * chunk, s))
+            .collect();
+        map_tasks(slabs, |(n0, slab)| {
             let gc = g.with_images(chunk.min(g.n - n0));
             let np = gc.n * p;
-            let (cols, prod) = (&mut cols[..kk * np], &mut prod[..o * np]);
-            gc.im2col_into(&x[n0 * plane..(n0 + gc.n) * plane], cols);
-            // (o, nc*oh*ow)
-            matmul(o, np, kk, (&w_mat, kk, 1), (cols, np, 1), prod);
-            // (o, nc, p) -> (nc, o, p), plus the bias
-            for ni in 0..gc.n {
-                for oc in 0..o {
-                    let b = bias.map_or(0.0, |b| b[oc]);
-                    out.extend(prod[oc * np + ni * p..oc * np + (ni + 1) * p].iter().map(|v| v + b));
+            with_scratch([kk * np, o * np], |[cols, prod]| {
+                gc.im2col_into(&x[n0 * plane..(n0 + gc.n) * plane], cols);
+                // (o, nc*oh*ow)
+                matmul(o, np, kk, (&w_mat, kk, 1), (cols, np, 1), prod);
+                // (o, nc, p) -> (nc, o, p), plus the bias
+                let mut dst = slab.iter_mut();
+                for ni in 0..gc.n {
+                    for oc in 0..o {
+                        let b = bias.map_or(0.0, |b| b[oc]);
+                        // (the product's row first: `zip` stops on it without taking from `dst`)
+                        for (v, d) in prod[oc * np + ni * p..oc * np + (ni + 1) * p].iter().zip(&mut dst) {
+                            d.write(v + b);
+                        }
+                    }
                 }
-            }
-        }
-        keep_scratch([cols, prod]);
+                assert!(dst.next().is_none(), "conv: a chunk's slab is written whole");
+            });
+        });
+        // SAFETY: the slabs cover the first `total` entries, and each was written whole (the
+        // assertion above: `gc.n * o * p` writes into a slab of `gc.n * o * p` entries).
+        unsafe { out.set_len(total) };
         Ok((CpuStorage::F32(out), Shape::from((g.n, o, g.oh, g.ow))))
     }
 
@@ -681,80 +708,107 @@ impl ConvOp {
         let w_flip = if dx_geom.is_some() { with_values(w, |wv| self.w_flip_mat(wv, o))? } else { Vec::new() };
         let chunk = g.images_per_chunk();
         let hw = g.h * g.w;
-        let (mut g_cols, mut dx_prod) = match dx_geom {
-            Some(_) => (scratch(k * k * o * chunk * hw), scratch(c * chunk * hw)),
-            None => (Vec::new(), Vec::new()),
-        };
-        // the chunk's gradient as (o, nc*p); a one-image chunk reads it in place
-        let mut g_t = if chunk > 1 { scratch(o * chunk * p) } else { Vec::new() };
-        // the gradient transposed, (nc*p, o): dW^T (kk, o) += cols (kk, np) @ g^T (np, o)
-        let mut g_tt = scratch(o * chunk * p);
-        let mut cols = scratch(kk * chunk * p);
-        let mut db = vec![0f32; o];
-        let mut dw_t = vec![0f32; kk * o];
+        // The chunks in at most DW_GROUPS groups of consecutive chunks, a partition fixed by the
+        // shapes: a group's `dW` and `db` accumulate chunk by chunk, the groups' sums are added
+        // in group order, and each group writes its images' `dx`. Groups run in parallel when
+        // there are threads; the numbers do not depend on how many.
+        let n_chunks = g.n.div_ceil(chunk);
+        let chunks_per_group = n_chunks.div_ceil(n_chunks.min(DW_GROUPS));
+        let group_images = chunks_per_group * chunk;
         let mut dx = if want_dx { vec![0f32; g.n * plane] } else { Vec::new() };
-        with_values(x, |xv| {
+        let groups: Vec<(usize, &mut [f32])> = if want_dx {
+            dx.chunks_mut(group_images * plane).enumerate().map(|(i, d)| (i * group_images, d)).collect()
+        } else {
+            (0..g.n).step_by(group_images).map(|n0| (n0, &mut [][..])).collect()
+        };
+        let sums = with_values(x, |xv| {
             with_values(grad, |gv| {
-                for n0 in (0..g.n).step_by(chunk) {
-                    let gc = g.with_images(chunk.min(g.n - n0));
-                    let np = gc.n * p;
-                    let cols = &mut cols[..kk * np];
-                    // (the ResNet's convolutions have no bias: 1.4% of the `small` step summed
-                    // a gradient nobody used)
-                    if with_bias {
-                        for ni in 0..gc.n {
-                            for (oc, d) in db.iter_mut().enumerate() {
-                                *d += gv[((n0 + ni) * o + oc) * p..((n0 + ni) * o + oc + 1) * p].iter().sum::<f32>();
-                            }
+                map_tasks(groups, |(g0, dx_group)| {
+                    let g_end = (g0 + group_images).min(g.n);
+                    let mut db = vec![0f32; if with_bias { o } else { 0 }];
+                    let mut dw_t = vec![0f32; kk * o];
+                    let lens = match dx_geom {
+                        Some(_) => {
+                            [kk * chunk * p, o * chunk * p, o * chunk * p, k * k * o * chunk * hw, c * chunk * hw]
                         }
-                    }
-                    // g_t (o, nc*p) from grad (nc, o, p): one image's gradient already is
-                    let g_t: &[f32] = if gc.n == 1 {
-                        &gv[n0 * o * p..(n0 + 1) * o * p]
-                    } else {
-                        let g_t = &mut g_t[..o * np];
-                        for ni in 0..gc.n {
-                            for oc in 0..o {
-                                let src = &gv[((n0 + ni) * o + oc) * p..((n0 + ni) * o + oc + 1) * p];
-                                g_t[oc * np + ni * p..oc * np + (ni + 1) * p].copy_from_slice(src);
-                            }
-                        }
-                        g_t
+                        None => [kk * chunk * p, o * chunk * p, o * chunk * p, 0, 0],
                     };
-                    gc.im2col_into(&xv[n0 * plane..(n0 + gc.n) * plane], cols);
-                    let g_tt = &mut g_tt[..np * o];
-                    transpose_into(g_t, o, np, g_tt);
-                    // dW^T (kk, o) += cols (kk, np) @ g^T (np, o)
-                    matmul_into(kk, o, np, (cols, np, 1), (g_tt, o, 1), &mut dw_t, n0 > 0);
-                    if let Some(tg) = dx_geom {
-                        // dx (c, nc*h*w) = W_flip (c, k*k*o) @ im2col(g padded by k-1-p)
-                        let tg = tg.with_images(gc.n);
-                        let (kko, nhw) = (k * k * o, gc.n * hw);
-                        let g_cols = &mut g_cols[..kko * nhw];
-                        tg.im2col_into(&gv[n0 * o * p..(n0 + gc.n) * o * p], g_cols);
-                        let dx_chunk = &mut dx[n0 * plane..(n0 + gc.n) * plane];
-                        if gc.n == 1 {
-                            matmul(c, hw, kko, (&w_flip, kko, 1), (g_cols, hw, 1), dx_chunk);
-                        } else {
-                            let prod = &mut dx_prod[..c * nhw];
-                            matmul(c, nhw, kko, (&w_flip, kko, 1), (g_cols, nhw, 1), prod);
-                            // (c, nc, hw) -> (nc, c, hw)
-                            for ni in 0..gc.n {
-                                for ci in 0..c {
-                                    dx_chunk[(ni * c + ci) * hw..(ni * c + ci + 1) * hw]
-                                        .copy_from_slice(&prod[ci * nhw + ni * hw..ci * nhw + (ni + 1) * hw]);
+                    with_scratch(lens, |[cols, g_t, g_tt, g_cols, dx_prod]| {
+                        for n0 in (g0..g_end).step_by(chunk) {
+                            let gc = g.with_images(chunk.min(g_end - n0));
+                            let np = gc.n * p;
+                            let cols = &mut cols[..kk * np];
+                            // (the ResNet's convolutions have no bias: 1.4% of the `small` step
+                            // summed a gradient nobody used)
+                            if with_bias {
+                                for ni in 0..gc.n {
+                                    for (oc, d) in db.iter_mut().enumerate() {
+                                        *d += gv[((n0 + ni) * o + oc) * p..((n0 + ni) * o + oc + 1) * p]
+                                            .iter()
+                                            .sum::<f32>();
+                                    }
                                 }
                             }
+                            // g_t (o, nc*p) from grad (nc, o, p): one image's gradient already is
+                            let g_t: &[f32] = if gc.n == 1 {
+                                &gv[n0 * o * p..(n0 + 1) * o * p]
+                            } else {
+                                let g_t = &mut g_t[..o * np];
+                                for ni in 0..gc.n {
+                                    for oc in 0..o {
+                                        let src = &gv[((n0 + ni) * o + oc) * p..((n0 + ni) * o + oc + 1) * p];
+                                        g_t[oc * np + ni * p..oc * np + (ni + 1) * p].copy_from_slice(src);
+                                    }
+                                }
+                                g_t
+                            };
+                            gc.im2col_into(&xv[n0 * plane..(n0 + gc.n) * plane], cols);
+                            let g_tt = &mut g_tt[..np * o];
+                            transpose_into(g_t, o, np, g_tt);
+                            // dW^T (kk, o) += cols (kk, np) @ g^T (np, o)
+                            matmul_into(kk, o, np, (cols, np, 1), (g_tt, o, 1), &mut dw_t, n0 > g0);
+                            let dx_chunk = if want_dx {
+                                &mut dx_group[(n0 - g0) * plane..(n0 - g0 + gc.n) * plane]
+                            } else {
+                                &mut [][..]
+                            };
+                            if let Some(tg) = dx_geom {
+                                // dx (c, nc*h*w) = W_flip (c, k*k*o) @ im2col(g padded by k-1-p)
+                                let tg = tg.with_images(gc.n);
+                                let (kko, nhw) = (k * k * o, gc.n * hw);
+                                let g_cols = &mut g_cols[..kko * nhw];
+                                tg.im2col_into(&gv[n0 * o * p..(n0 + gc.n) * o * p], g_cols);
+                                if gc.n == 1 {
+                                    matmul(c, hw, kko, (&w_flip, kko, 1), (g_cols, hw, 1), dx_chunk);
+                                } else {
+                                    let prod = &mut dx_prod[..c * nhw];
+                                    matmul(c, nhw, kko, (&w_flip, kko, 1), (g_cols, nhw, 1), prod);
+                                    // (c, nc, hw) -> (nc, c, hw)
+                                    for ni in 0..gc.n {
+                                        for ci in 0..c {
+                                            dx_chunk[(ni * c + ci) * hw..(ni * c + ci + 1) * hw]
+                                                .copy_from_slice(&prod[ci * nhw + ni * hw..ci * nhw + (ni + 1) * hw]);
+                                        }
+                                    }
+                                }
+                            } else if want_dx {
+                                // dcols (kk, np) = W_mat^T (kk, o) @ g_t (o, np), into the columns' buffer
+                                matmul(kk, np, o, (&w_mat_t, o, 1), (g_t, np, 1), cols);
+                                gc.col2im_add(cols, dx_chunk);
+                            }
                         }
-                    } else if want_dx {
-                        // dcols (kk, np) = W_mat^T (kk, o) @ g_t (o, np), into the columns' buffer
-                        matmul(kk, np, o, (&w_mat_t, o, 1), (g_t, np, 1), cols);
-                        gc.col2im_add(cols, &mut dx[n0 * plane..(n0 + gc.n) * plane]);
-                    }
-                }
+                    });
+                    (dw_t, db)
+                })
             })
         })??;
-        keep_scratch([g_cols, dx_prod, g_t, g_tt, cols]);
+        // the groups' sums, in group order
+        let mut sums = sums.into_iter();
+        let (mut dw_t, mut db) = sums.next().unwrap_or_else(|| (vec![0f32; kk * o], vec![0f32; o]));
+        for (dw_g, db_g) in sums {
+            dw_t.iter_mut().zip(&dw_g).for_each(|(a, b)| *a += b);
+            db.iter_mut().zip(&db_g).for_each(|(a, b)| *a += b);
+        }
         let mut dw = vec![0f32; o * kk];
         for oc in 0..o {
             for ci in 0..c {
@@ -1015,6 +1069,54 @@ mod tests {
                 let (a, want) = (ga.get(v).unwrap(), gb.get(v).unwrap());
                 let scale = want.abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap().max(1.0);
                 assert!(max_diff(a, want) <= 1e-5 * scale, "gradient {c} {o} {k} {s} {p}: {}", max_diff(a, want));
+            }
+        }
+    }
+
+    #[test]
+    fn training_conv_gives_the_same_bits_on_any_thread_count_and_matches_the_view_path() {
+        let dev = &Device::Cpu;
+        // 40 one-image chunks in 14 groups (13 of three chunks, one of one), with a bias; a
+        // stride-2 convolution (col2im's input gradient) in chunks of several images
+        for (n, c, o, k, s, p, h, w, bias) in
+            [(40, 16, 8, 3, 1, 1, 16, 16, true), (37, 8, 4, 3, 2, 1, 16, 16, false), (3, 4, 5, 3, 1, 1, 6, 7, true)]
+        {
+            let x = Var::randn(0f32, 1f32, (n, c, h, w), dev).unwrap();
+            let wt = Var::randn(0f32, 1f32, (o, c, k, k), dev).unwrap();
+            let b = bias.then(|| Var::randn(0f32, 1f32, o, dev).unwrap());
+            let conv = Conv2d::from_parts(wt.as_tensor().clone(), b.as_ref().map(|b| b.as_tensor().clone()), s, p);
+            let (oh, ow) = ((h + 2 * p - k) / s + 1, (w + 2 * p - k) / s + 1);
+            let r = Tensor::randn(0f32, 1f32, (n, o, oh, ow), dev).unwrap();
+            let bits = |t: &Tensor| -> Vec<u32> {
+                t.flatten_all().unwrap().to_vec1::<f32>().unwrap().iter().map(|v| v.to_bits()).collect()
+            };
+            let vars: Vec<&Var> = [Some(&x), Some(&wt), b.as_ref()].into_iter().flatten().collect();
+            let run = |threads: usize| {
+                let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+                pool.install(|| {
+                    let y = conv.forward_with(x.as_tensor(), false).unwrap();
+                    let grads = (&y * &r).unwrap().sum_all().unwrap().backward().unwrap();
+                    let mut got = vec![bits(&y)];
+                    got.extend(vars.iter().map(|v| bits(grads.get(v).unwrap())));
+                    got
+                })
+            };
+            let one = run(1);
+            for threads in [2, 3] {
+                assert!(run(threads) == one, "{n}x{c}x{h}x{w} k{k} s{s}: {threads} threads");
+            }
+            // the values and gradients of the view path (candle's own ops)
+            let y = conv.forward_with(x.as_tensor(), false).unwrap();
+            let v = conv.forward_with(x.as_tensor(), true).unwrap();
+            assert!(max_diff(&y, &v) < 1e-4);
+            let gy = (&y * &r).unwrap().sum_all().unwrap().backward().unwrap();
+            let gv = (&v * &r).unwrap().sum_all().unwrap().backward().unwrap();
+            for var in &vars {
+                let scale = gv.get(var).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+                assert!(
+                    max_diff(gy.get(var).unwrap(), gv.get(var).unwrap()) < 1e-5 * scale.max(1.0),
+                    "{n}x{c} k{k} s{s}"
+                );
             }
         }
     }

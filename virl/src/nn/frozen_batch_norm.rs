@@ -1,10 +1,13 @@
 //! [`FrozenBatchNorm2d`]: BatchNorm in evaluation mode, with frozen running statistics.
 
+use std::mem::MaybeUninit;
+
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, DType, Layout, Module, Shape, Tensor};
 use candle_nn::{Init, VarBuilder};
 
 use crate::error::Result;
 use crate::nn::conv2d::with_values;
+use crate::nn::parallel_tasks::map_tasks;
 
 /// BatchNorm2d as torch computes it in `eval()` mode:
 ///
@@ -114,30 +117,40 @@ impl AffineAct {
             candle_core::bail!("affine act: {c} channels, {} scale/shift values", ss.len());
         }
         let hw = h * w;
-        // written plane by plane (no zeroed allocation first)
-        let mut y = Vec::with_capacity(x.len());
-        for (p, xp) in x.chunks_exact(hw).enumerate() {
-            let (sc, sh) = (ss[p % c], ss[c + p % c]);
-            let relu = self.relu;
-            match res {
-                Some(r) => y.extend(xp.iter().zip(&r[p * hw..(p + 1) * hw]).map(|(xv, rv)| {
-                    let z = xv * sc + sh + rv;
-                    if relu {
-                        z.max(0.0)
-                    } else {
-                        z
+        let relu = self.relu;
+        // Written plane by plane (no zeroed allocation first), groups of planes in parallel
+        // when there are threads (elementwise: the same values on any thread count).
+        let mut y: Vec<f32> = Vec::with_capacity(x.len());
+        let per_task = planes_per_task(hw);
+        let slabs: Vec<(usize, &mut [MaybeUninit<f32>])> = y.spare_capacity_mut()[..x.len()]
+            .chunks_mut(per_task * hw)
+            .enumerate()
+            .map(|(i, s)| (i * per_task, s))
+            .collect();
+        map_tasks(slabs, |(p0, slab)| {
+            for (j, yp) in slab.chunks_exact_mut(hw).enumerate() {
+                let p = p0 + j;
+                let (sc, sh) = (ss[p % c], ss[c + p % c]);
+                let xp = &x[p * hw..(p + 1) * hw];
+                let act = |z: f32| if relu { z.max(0.0) } else { z };
+                match res {
+                    Some(r) => {
+                        for ((d, xv), rv) in yp.iter_mut().zip(xp).zip(&r[p * hw..(p + 1) * hw]) {
+                            d.write(act(xv * sc + sh + rv));
+                        }
                     }
-                })),
-                None => y.extend(xp.iter().map(|xv| {
-                    let z = xv * sc + sh;
-                    if relu {
-                        z.max(0.0)
-                    } else {
-                        z
+                    None => {
+                        for (d, xv) in yp.iter_mut().zip(xp) {
+                            d.write(act(xv * sc + sh));
+                        }
                     }
-                })),
+                }
             }
-        }
+        });
+        // SAFETY: the slabs cover the first `x.len()` entries in whole planes (`x.len()` is a
+        // multiple of `hw`), and every entry of every plane is written above (`xp` and the
+        // residual's plane are as long as the plane).
+        unsafe { y.set_len(x.len()) };
         Ok((CpuStorage::F32(y), shape.clone()))
     }
 
@@ -179,41 +192,99 @@ impl AffineAct {
         c: usize,
         hw: usize,
     ) -> (Vec<f32>, Vec<f32>, Option<Vec<f32>>) {
-        // written plane by plane (no zeroed allocations first)
-        let mut gx = Vec::with_capacity(xv.len());
-        let mut gres = rv.map(|_| Vec::with_capacity(xv.len()));
-        let (mut d_scale, mut d_shift) = (vec![0f64; c], vec![0f64; c]);
-        for p in 0..xv.len() / hw {
-            let ch = p % c;
-            let (sc, sh) = (ssv[ch], ssv[c + ch]);
-            let span = p * hw..(p + 1) * hw;
-            let (xp, gp) = (&xv[span.clone()], &g[span.clone()]);
-            // First the gradient through the ReLU, `m`, into `gx`; the residual's gradient is
-            // `m`. candle's ReLU gradient: 1 where the input is >= 0.
-            match (self.relu, rv) {
-                (true, Some(r)) => gx.extend(xp.iter().zip(&r[span.clone()]).zip(gp).map(|((&xi, &ri), &gi)| {
-                    if xi * sc + sh + ri < 0.0 {
-                        0.0
-                    } else {
-                        gi
-                    }
-                })),
-                (true, None) => {
-                    gx.extend(xp.iter().zip(gp).map(|(&xi, &gi)| if xi * sc + sh < 0.0 { 0.0 } else { gi }))
-                }
-                (false, _) => gx.extend_from_slice(gp),
+        // Written plane by plane (no zeroed allocations first), groups of planes in parallel
+        // when there are threads; each plane's `(sum m x, sum m)` is added into `d scale` and
+        // `d shift` in plane order afterwards, so the sums do not depend on the thread count.
+        let len = xv.len();
+        let mut gx: Vec<f32> = Vec::with_capacity(len);
+        let mut gres: Option<Vec<f32>> = rv.map(|_| Vec::with_capacity(len));
+        let per_task = planes_per_task(hw);
+        let gx_slabs = gx.spare_capacity_mut()[..len].chunks_mut(per_task * hw);
+        let mut gres_slabs = gres.as_mut().map(|gr| gr.spare_capacity_mut()[..len].chunks_mut(per_task * hw));
+        let tasks: Vec<_> = gx_slabs
+            .enumerate()
+            .map(|(i, s)| (i * per_task, s, gres_slabs.as_mut().and_then(Iterator::next)))
+            .collect();
+        let relu = self.relu;
+        let moments: Vec<Vec<(f32, f32)>> = map_tasks(tasks, |(p0, gx_slab, mut gres_slab)| {
+            let mut out = Vec::with_capacity(gx_slab.len() / hw);
+            for (j, gxp) in gx_slab.chunks_exact_mut(hw).enumerate() {
+                let p = p0 + j;
+                let ch = p % c;
+                let span = p * hw..(p + 1) * hw;
+                let gres_p = gres_slab.as_deref_mut().map(|s| &mut s[j * hw..(j + 1) * hw]);
+                let r = rv.map(|r| &r[span.clone()]);
+                out.push(plane_grads(relu, &xv[span.clone()], r, &g[span], ssv[ch], ssv[c + ch], gxp, gres_p));
             }
+            out
+        });
+        // SAFETY: the slabs cover the first `len` entries in whole planes, and `plane_grads`
+        // writes every entry of its plane of `gx` and of the residual's gradient.
+        unsafe {
+            gx.set_len(len);
             if let Some(gr) = gres.as_mut() {
-                gr.extend_from_slice(&gx[span.clone()]);
+                gr.set_len(len);
             }
-            // then `d scale += sum m x`, `d shift += sum m` and `gx = m * scale`
-            let (acc_s, acc_b) = scale_and_moments(&mut gx[span], xp, sc);
-            d_scale[ch] += f64::from(acc_s);
-            d_shift[ch] += f64::from(acc_b);
+        }
+        let (mut d_scale, mut d_shift) = (vec![0f64; c], vec![0f64; c]);
+        for (p, (acc_s, acc_b)) in moments.into_iter().flatten().enumerate() {
+            d_scale[p % c] += f64::from(acc_s);
+            d_shift[p % c] += f64::from(acc_b);
         }
         let gss: Vec<f32> = d_scale.iter().chain(&d_shift).map(|&v| v as f32).collect();
         (gx, gss, gres)
     }
+}
+
+/// Planes a task of the affine pass takes: about 32K entries (at least one plane).
+fn planes_per_task(hw: usize) -> usize {
+    (1 << 15) / hw.max(1)
+}
+
+/// One plane's backward pass: `m`, the gradient through the ReLU (candle's: 1 where the input
+/// is >= 0), into `gx`, and into `gres` (the residual's gradient) when there is one; then
+/// `(sum m x, sum m)` returned and `gx` scaled to `m * scale` ([`scale_and_moments`]).
+#[allow(clippy::too_many_arguments)]
+fn plane_grads(
+    relu: bool,
+    xp: &[f32],
+    rp: Option<&[f32]>,
+    gp: &[f32],
+    scale: f32,
+    shift: f32,
+    gx: &mut [MaybeUninit<f32>],
+    gres: Option<&mut [MaybeUninit<f32>]>,
+) -> (f32, f32) {
+    let len = gx.len();
+    assert!(xp.len() == len && gp.len() == len && rp.is_none_or(|r| r.len() == len));
+    assert!(gres.as_ref().is_none_or(|r| r.len() == len));
+    // one loop per case, without a branch on the options inside
+    match (relu, rp) {
+        (true, Some(r)) => {
+            for (((d, &xi), &ri), &gi) in gx.iter_mut().zip(xp).zip(r).zip(gp) {
+                d.write(if xi * scale + shift + ri < 0.0 { 0.0 } else { gi });
+            }
+        }
+        (true, None) => {
+            for ((d, &xi), &gi) in gx.iter_mut().zip(xp).zip(gp) {
+                d.write(if xi * scale + shift < 0.0 { 0.0 } else { gi });
+            }
+        }
+        (false, _) => {
+            for (d, &gi) in gx.iter_mut().zip(gp) {
+                d.write(gi);
+            }
+        }
+    }
+    // SAFETY: every entry of `gx` was written just above (the zips run over `len` entries:
+    // `xp`, `gp` and the residual's plane are as long as `gx`, asserted).
+    let m = unsafe { std::slice::from_raw_parts_mut(gx.as_mut_ptr().cast::<f32>(), len) };
+    if let Some(gr) = gres {
+        for (d, &v) in gr.iter_mut().zip(m.iter()) {
+            d.write(v);
+        }
+    }
+    scale_and_moments(m, xp, scale)
 }
 
 /// Returns `(sum m x, sum m)` over a plane and scales `m` by `scale` in place. The sums run in

@@ -10,6 +10,7 @@ mod graph_transformer;
 mod interaction_network;
 mod interpolate_bilinear;
 mod object_decoder;
+mod parallel_tasks;
 mod resnet;
 mod resnet_inference;
 mod transformer_conv;

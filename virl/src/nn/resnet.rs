@@ -25,6 +25,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, VirlError};
 use crate::nn::conv2d::with_values;
+use crate::nn::parallel_tasks::map_tasks;
 use crate::nn::Conv2d;
 use crate::nn::FrozenBatchNorm2d;
 
@@ -153,20 +154,28 @@ fn pool_out(size: usize) -> usize {
 /// when given, the input index of its window's first maximum (row-major; a NaN wins, the
 /// last one when several) into `argmax`. A plane without NaN takes [`pool_plane_separable`],
 /// the others [`pool_plane_search`]; both give the same values and indices.
-fn pool_argmax(x: &[f32], n_c: usize, h: usize, w: usize, out: &mut [f32], mut argmax: Option<&mut [u32]>) {
+fn pool_argmax(x: &[f32], n_c: usize, h: usize, w: usize, out: &mut [f32], argmax: Option<&mut [u32]>) {
     let (oh, ow) = (pool_out(h), pool_out(w));
-    let mut rows_max = Vec::new();
-    for plane in 0..n_c {
-        let base = plane * h * w;
-        let xp = &x[base..base + h * w];
-        let out_p = &mut out[plane * oh * ow..(plane + 1) * oh * ow];
-        let am = argmax.as_deref_mut().map(|am| &mut am[plane * oh * ow..(plane + 1) * oh * ow]);
-        if xp.iter().fold(false, |any, v| any | v.is_nan()) {
-            pool_plane_search(xp, h, w, out_p, am, base);
-        } else {
-            pool_plane_separable(xp, h, w, out_p, am, base, &mut rows_max);
+    let per_task = ((1 << 15) / (h * w).max(1)).max(1);
+    // groups of planes in parallel when there are threads (each plane on its own: the same
+    // values and indices on any thread count)
+    let outs = out[..n_c * oh * ow].chunks_mut(per_task * oh * ow);
+    let mut ams = argmax.map(|am| am[..n_c * oh * ow].chunks_mut(per_task * oh * ow));
+    let tasks: Vec<_> =
+        outs.enumerate().map(|(i, o)| (i * per_task, o, ams.as_mut().and_then(Iterator::next))).collect();
+    map_tasks(tasks, |(p0, out, mut argmax)| {
+        let mut rows_max = Vec::new();
+        for (j, out_p) in out.chunks_exact_mut(oh * ow).enumerate() {
+            let base = (p0 + j) * h * w;
+            let xp = &x[base..base + h * w];
+            let am = argmax.as_deref_mut().map(|am| &mut am[j * oh * ow..(j + 1) * oh * ow]);
+            if xp.iter().fold(false, |any, v| any | v.is_nan()) {
+                pool_plane_search(xp, h, w, out_p, am, base);
+            } else {
+                pool_plane_separable(xp, h, w, out_p, am, base, &mut rows_max);
+            }
         }
-    }
+    });
 }
 
 /// The larger of `a` and `b`, `a` when they are equal (one `maxss`, no branch): the window's
@@ -302,11 +311,19 @@ impl candle_core::CustomOp1 for MaxPool3x3S2P1 {
                 &searched
             }
         };
+        // each plane's outputs scatter into that plane (groups of planes in parallel)
+        let (hw, ohw) = (h * w, pool_out(h) * pool_out(w));
+        let per_task = ((1 << 15) / hw.max(1)).max(1);
         let gx = with_values(grad, |g| {
-            let mut gx = vec![0f32; n * c * h * w];
-            for (&i, &gv) in argmax.iter().zip(g) {
-                gx[i as usize] += gv;
-            }
+            let mut gx = vec![0f32; n * c * hw];
+            let tasks: Vec<(usize, &mut [f32])> =
+                gx.chunks_mut(per_task * hw).enumerate().map(|(i, s)| (i * per_task, s)).collect();
+            map_tasks(tasks, |(p0, slab)| {
+                let outs = p0 * ohw..(p0 * ohw + slab.len() / hw * ohw);
+                for (&i, &gv) in argmax[outs.clone()].iter().zip(&g[outs]) {
+                    slab[i as usize - p0 * hw] += gv;
+                }
+            });
             gx
         })?;
         Ok(Some(Tensor::from_vec(gx, (n, c, h, w), arg.device())?))
@@ -592,6 +609,50 @@ mod tests {
         assert!(grads.get(data.get("bn1.running_mean").unwrap()).is_none());
         assert!(grads.get(data.get("bn1.running_var").unwrap()).is_none());
         assert!(grads.get(data.get("bn1.weight").unwrap()).is_some());
+    }
+
+    #[test]
+    fn a_training_step_gives_the_same_bits_on_any_thread_count() {
+        // masked images (the stem's windowed path), several tasks in every pass: pool and
+        // affine planes in two groups, the first stage's convolutions in chunks of three images
+        let cfg = ResNetConfig { stem_width: 4, widths: vec![4, 8], blocks: vec![1, 1], num_classes: Some(3) };
+        let varmap = candle_nn::VarMap::new();
+        let net = ResNet::new(&cfg, VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu)).unwrap();
+        let (n, size) = (12, 64);
+        let mut data = Tensor::rand(0f32, 1f32, (n, 3, size, size), &Device::Cpu)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        for (i, v) in data.iter_mut().enumerate() {
+            let (img, y, x) = (i / (3 * size * size), (i / size) % size, i % size);
+            let (y0, x0) = (3 * img, 50 - 2 * img);
+            if !(y0..y0 + 12).contains(&y) || !(x0..x0 + 9).contains(&x) {
+                *v = 0.0;
+            }
+        }
+        let x = Tensor::from_vec(data, (n, 3, size, size), &Device::Cpu).unwrap();
+        let r = Tensor::rand(-1f32, 1f32, (n, 3), &Device::Cpu).unwrap();
+        let vars = varmap.all_vars();
+        let run = |threads: usize| -> Vec<Vec<u32>> {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| {
+                let out = net.forward(&x).unwrap();
+                let grads = (&out * &r).unwrap().sum_all().unwrap().backward().unwrap();
+                let bits = |t: &Tensor| {
+                    t.flatten_all().unwrap().to_vec1::<f32>().unwrap().iter().map(|v| v.to_bits()).collect()
+                };
+                let mut got = vec![bits(&out)];
+                got.extend(vars.iter().filter_map(|v| grads.get(v)).map(bits));
+                got
+            })
+        };
+        let one = run(1);
+        assert!(one.len() > 10, "gradients of the trained parameters: {}", one.len() - 1);
+        for threads in [2, 3] {
+            assert!(run(threads) == one, "{threads} threads");
+        }
     }
 
     #[test]

@@ -29,7 +29,6 @@
 //! state: the parameters are copied out of the tensors when the engine is built (rebuild it
 //! after the parameters change).
 
-use std::cell::Cell;
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
@@ -38,6 +37,7 @@ use rayon::prelude::*;
 use candle_core::Tensor;
 
 use crate::error::{Result, VirlError};
+use crate::nn::parallel_tasks::{product_threads, single_threaded};
 use crate::nn::{Conv2d, FrozenBatchNorm2d, ResNet};
 
 /// Rows `y0..y1` and columns `x0..x1` of a feature map (empty when either range is empty).
@@ -344,11 +344,6 @@ impl FoldedConv {
     }
 }
 
-thread_local! {
-    /// Set while a thread runs one of several chunks in parallel: its products stay on it.
-    static IN_CHUNK: Cell<bool> = const { Cell::new(false) };
-}
-
 /// `c (m, n) = a (m, k) @ b (k, n)`, `c` row-major, `a` and `b` given as (values, row stride,
 /// column stride); on candle's thread count.
 pub(crate) fn matmul(
@@ -378,7 +373,7 @@ pub(crate) fn matmul_into(
         a.0.len() >= last(m, k, a.1, a.2) && b.0.len() >= last(k, n, b.1, b.2) && c.len() >= m * n,
         "matmul: buffers too small"
     );
-    let threads = if IN_CHUNK.get() { 1 } else { candle_core::utils::get_num_threads() };
+    let threads = product_threads();
     let parallelism = if threads > 1 { gemm::Parallelism::Rayon(threads) } else { gemm::Parallelism::None };
     // SAFETY: every index the strides reach lies inside its buffer (checked above); `c` is
     // read only when accumulating, within its `m * n` entries, and does not alias `a` or `b`
@@ -621,15 +616,7 @@ impl ResNetInference {
         };
         let parts: Vec<&[&[f32]]> = images.chunks(chunk).collect();
         let feats: Vec<Vec<f32>> = if threads > 1 && parts.len() > 1 {
-            parts
-                .par_iter()
-                .map(|part| {
-                    IN_CHUNK.set(true);
-                    let f = one(part);
-                    IN_CHUNK.set(false);
-                    f
-                })
-                .collect()
+            parts.par_iter().map(|part| single_threaded(|| one(part))).collect()
         } else {
             parts.iter().map(|part| one(part)).collect()
         };

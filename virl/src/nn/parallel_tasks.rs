@@ -1,0 +1,60 @@
+//! Tasks of one operation on rayon's pool (candle's threads): the chunks of images of a
+//! convolution, the planes of an elementwise pass. A task runs its matrix products on its own
+//! thread ([`single_threaded`]): the small products of one chunk parallelise worse than the
+//! chunks do. What a task computes never depends on the number of threads (the partition into
+//! tasks is fixed by the shapes alone), so results are the same on any machine.
+
+use std::cell::Cell;
+
+use rayon::prelude::*;
+
+thread_local! {
+    /// Set while a thread runs one of several tasks in parallel: its products stay on it.
+    static IN_TASK: Cell<bool> = const { Cell::new(false) };
+}
+
+/// The threads a matrix product may use here: 1 inside a parallel task, else candle's count.
+pub(crate) fn product_threads() -> usize {
+    if IN_TASK.get() {
+        1
+    } else {
+        candle_core::utils::get_num_threads()
+    }
+}
+
+/// Runs `f` with this thread's products on this thread alone.
+pub(crate) fn single_threaded<R>(f: impl FnOnce() -> R) -> R {
+    let before = IN_TASK.replace(true);
+    let r = f();
+    IN_TASK.set(before);
+    r
+}
+
+/// Whether [`map_tasks`] would run tasks in parallel here.
+pub(crate) fn parallel_here() -> bool {
+    !IN_TASK.get() && rayon::current_num_threads() > 1
+}
+
+/// `f` of every item, in order of the items: in parallel on rayon's pool when it has several
+/// threads (each task [`single_threaded`]), else one after the other.
+pub(crate) fn map_tasks<T: Send, R: Send>(items: Vec<T>, f: impl Fn(T) -> R + Sync + Send) -> Vec<R> {
+    if items.len() > 1 && parallel_here() {
+        items.into_par_iter().map(|it| single_threaded(|| f(it))).collect()
+    } else {
+        items.into_iter().map(f).collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tasks_keep_their_order_and_run_their_products_on_one_thread() {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(3).build().unwrap();
+        let got = pool.install(|| map_tasks((0..50).collect(), |i: usize| (i * i, product_threads())));
+        assert_eq!(got.iter().map(|r| r.0).collect::<Vec<_>>(), (0..50).map(|i| i * i).collect::<Vec<_>>());
+        assert!(got.iter().all(|r| r.1 == 1));
+        assert!(!IN_TASK.get(), "the flag is restored");
+    }
+}
