@@ -713,7 +713,7 @@ impl ConvOp {
         // in group order, and each group writes its images' `dx`. Groups run in parallel when
         // there are threads; the numbers do not depend on how many.
         let n_chunks = g.n.div_ceil(chunk);
-        let chunks_per_group = n_chunks.div_ceil(n_chunks.min(DW_GROUPS));
+        let chunks_per_group = n_chunks.div_ceil(n_chunks.clamp(1, DW_GROUPS)).max(1);
         let group_images = chunks_per_group * chunk;
         let mut dx = if want_dx { vec![0f32; g.n * plane] } else { Vec::new() };
         let groups: Vec<(usize, &mut [f32])> = if want_dx {
@@ -1119,6 +1119,19 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn an_empty_batch_gives_an_empty_output_and_a_zero_kernel_gradient() {
+        let dev = &Device::Cpu;
+        let x = Var::zeros((0, 3, 8, 8), DType::F32, dev).unwrap();
+        let wt = Var::randn(0f32, 1f32, (4, 3, 3, 3), dev).unwrap();
+        let conv = Conv2d::from_parts(wt.as_tensor().clone(), None, 1, 1);
+        let y = conv.forward_with(x.as_tensor(), false).unwrap();
+        assert_eq!(y.dims(), &[0, 4, 8, 8]);
+        let grads = y.sum_all().unwrap().backward().unwrap();
+        let gw = grads.get(&wt).unwrap().abs().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap();
+        assert_eq!(gw, 0.0);
     }
 
     #[test]
