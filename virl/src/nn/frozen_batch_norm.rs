@@ -7,7 +7,7 @@ use candle_nn::{Init, VarBuilder};
 
 use crate::error::Result;
 use crate::nn::conv2d::with_values;
-use crate::nn::parallel_tasks::map_tasks;
+use crate::nn::parallel_tasks::{map_tasks, planes_per_task};
 
 /// BatchNorm2d as torch computes it in `eval()` mode:
 ///
@@ -117,6 +117,9 @@ impl AffineAct {
             candle_core::bail!("affine act: {c} channels, {} scale/shift values", ss.len());
         }
         let hw = h * w;
+        if x.is_empty() {
+            return Ok((CpuStorage::F32(Vec::new()), shape.clone()));
+        }
         let relu = self.relu;
         // Written plane by plane (no zeroed allocation first), groups of planes in parallel
         // when there are threads (elementwise: the same values on any thread count).
@@ -196,6 +199,9 @@ impl AffineAct {
         // when there are threads; each plane's `(sum m x, sum m)` is added into `d scale` and
         // `d shift` in plane order afterwards, so the sums do not depend on the thread count.
         let len = xv.len();
+        if len == 0 {
+            return (Vec::new(), vec![0f32; 2 * c], rv.map(|_| Vec::new()));
+        }
         let mut gx: Vec<f32> = Vec::with_capacity(len);
         let mut gres: Option<Vec<f32>> = rv.map(|_| Vec::with_capacity(len));
         let per_task = planes_per_task(hw);
@@ -234,11 +240,6 @@ impl AffineAct {
         let gss: Vec<f32> = d_scale.iter().chain(&d_shift).map(|&v| v as f32).collect();
         (gx, gss, gres)
     }
-}
-
-/// Planes a task of the affine pass takes: about 32K entries (at least one plane).
-fn planes_per_task(hw: usize) -> usize {
-    (1 << 15) / hw.max(1)
 }
 
 /// One plane's backward pass: `m`, the gradient through the ReLU (candle's: 1 where the input

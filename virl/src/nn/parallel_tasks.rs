@@ -35,6 +35,11 @@ pub(crate) fn parallel_here() -> bool {
     !IN_TASK.get() && rayon::current_num_threads() > 1
 }
 
+/// Planes of `hw` entries an elementwise task takes: about 32K entries, at least one plane.
+pub(crate) fn planes_per_task(hw: usize) -> usize {
+    ((1 << 15) / hw.max(1)).max(1)
+}
+
 /// `f` of every item, in order of the items: in parallel on rayon's pool when it has several
 /// threads (each task [`single_threaded`]), else one after the other.
 pub(crate) fn map_tasks<T: Send, R: Send>(items: Vec<T>, f: impl Fn(T) -> R + Sync + Send) -> Vec<R> {

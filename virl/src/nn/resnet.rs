@@ -25,7 +25,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, VirlError};
 use crate::nn::conv2d::with_values;
-use crate::nn::parallel_tasks::map_tasks;
+use crate::nn::parallel_tasks::{map_tasks, planes_per_task};
 use crate::nn::Conv2d;
 use crate::nn::FrozenBatchNorm2d;
 
@@ -156,7 +156,10 @@ fn pool_out(size: usize) -> usize {
 /// the others [`pool_plane_search`]; both give the same values and indices.
 fn pool_argmax(x: &[f32], n_c: usize, h: usize, w: usize, out: &mut [f32], argmax: Option<&mut [u32]>) {
     let (oh, ow) = (pool_out(h), pool_out(w));
-    let per_task = ((1 << 15) / (h * w).max(1)).max(1);
+    if n_c * h * w == 0 {
+        return;
+    }
+    let per_task = planes_per_task(h * w);
     // groups of planes in parallel when there are threads (each plane on its own: the same
     // values and indices on any thread count)
     let outs = out[..n_c * oh * ow].chunks_mut(per_task * oh * ow);
@@ -313,11 +316,11 @@ impl candle_core::CustomOp1 for MaxPool3x3S2P1 {
         };
         // each plane's outputs scatter into that plane (groups of planes in parallel)
         let (hw, ohw) = (h * w, pool_out(h) * pool_out(w));
-        let per_task = ((1 << 15) / hw.max(1)).max(1);
+        let per_task = planes_per_task(hw);
         let gx = with_values(grad, |g| {
             let mut gx = vec![0f32; n * c * hw];
             let tasks: Vec<(usize, &mut [f32])> =
-                gx.chunks_mut(per_task * hw).enumerate().map(|(i, s)| (i * per_task, s)).collect();
+                gx.chunks_mut(per_task * hw.max(1)).enumerate().map(|(i, s)| (i * per_task, s)).collect();
             map_tasks(tasks, |(p0, slab)| {
                 let outs = p0 * ohw..(p0 * ohw + slab.len() / hw * ohw);
                 for (&i, &gv) in argmax[outs.clone()].iter().zip(&g[outs]) {
@@ -609,6 +612,20 @@ mod tests {
         assert!(grads.get(data.get("bn1.running_mean").unwrap()).is_none());
         assert!(grads.get(data.get("bn1.running_var").unwrap()).is_none());
         assert!(grads.get(data.get("bn1.weight").unwrap()).is_some());
+    }
+
+    #[test]
+    fn an_empty_batch_goes_through_forward_and_backward() {
+        let cfg = ResNetConfig { stem_width: 4, widths: vec![4, 8], blocks: vec![1, 1], num_classes: Some(3) };
+        let varmap = candle_nn::VarMap::new();
+        let net = ResNet::new(&cfg, VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu)).unwrap();
+        let x = Var::zeros((0, 3, 32, 32), DType::F32, &Device::Cpu).unwrap();
+        let out = net.forward(x.as_tensor()).unwrap();
+        assert_eq!(out.dims(), &[0, 3]);
+        let grads = out.sum_all().unwrap().backward().unwrap();
+        let data = varmap.data().lock().unwrap();
+        let g = grads.get(data.get("layer1.0.conv1.weight").unwrap()).unwrap();
+        assert_eq!(g.abs().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap(), 0.0);
     }
 
     #[test]
