@@ -194,6 +194,7 @@ def run(args: argparse.Namespace) -> int:
     # One `run` per folder at a time; the stages lock their own folders too.
     with FolderLock(root, "benchmark"):
         # Collected results whose files a pending stage needs: run again (the same files).
+        rebuild = needed_results_only(plan.stages, root)
         for sid in sorted(rebuild):
             reopen(root / sid)
         n_done = sum(s.status(root) == "done" for s in plan.stages)
