@@ -283,7 +283,7 @@ const CONV_CHUNK_COLS: usize = 1 << 15;
 const DW_GROUPS: usize = 16;
 
 thread_local! {
-    /// This thread's spare buffers of the training convolution ([`scratch`]).
+    /// This thread's spare buffers of the training convolution ([`with_scratch`]).
     static CONV_SCRATCH: std::cell::RefCell<Vec<Vec<f32>>> = const { std::cell::RefCell::new(Vec::new()) };
 }
 
@@ -672,8 +672,9 @@ impl ConvOp {
     }
 
     /// `(dx, dW, db)`; `dx` only when `x` tracks gradients, `db` only with a bias. Chunk by
-    /// chunk of images (as the forward pass): the columns are recomputed, `dW += g @ cols^T`
-    /// and `dx = col2im(W^T @ g)` for the chunk's images.
+    /// chunk of images (as the forward pass), in groups of chunks: the columns are recomputed,
+    /// the group's `dW += g @ cols^T` and `dx = col2im(W^T @ g)` (or the flipped kernel's
+    /// convolution) for the chunk's images; then the groups' `dW` summed in order.
     fn bwd_all(
         &self,
         x: &Tensor,
