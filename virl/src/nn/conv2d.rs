@@ -32,13 +32,11 @@
 //! and differentiated by candle. Parameters are `weight (o, c, k, k)` and optional `bias`, as
 //! in candle-nn and torch.
 
-use std::mem::MaybeUninit;
-
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, DType, Layout, Module, Shape, Tensor};
 use candle_nn::VarBuilder;
 
 use crate::error::Result;
-use crate::nn::parallel_tasks::map_tasks;
+use crate::nn::parallel_tasks::{map_tasks, slabs};
 use crate::nn::resnet_inference::{matmul, matmul_into, nonzero_window, Window};
 
 /// A square-kernel 2-D convolution with stride and zero padding.
@@ -639,12 +637,7 @@ impl ConvOp {
         // Each chunk of images writes its own slab of the output, (nc, o, p), in parallel when
         // there are threads; every entry is written once (no zeroed allocation first).
         let mut out: Vec<f32> = Vec::with_capacity(total);
-        let slabs: Vec<(usize, &mut [MaybeUninit<f32>])> = out.spare_capacity_mut()[..total]
-            .chunks_mut(chunk * o * p)
-            .enumerate()
-            .map(|(i, s)| (i * chunk, s))
-            .collect();
-        map_tasks(slabs, |(n0, slab)| {
+        map_tasks(slabs(&mut out.spare_capacity_mut()[..total], o * p, chunk), |(n0, slab)| {
             let gc = g.with_images(chunk.min(g.n - n0));
             let np = gc.n * p;
             with_scratch([kk * np, o * np], |[cols, prod]| {
@@ -716,9 +709,11 @@ impl ConvOp {
         let n_chunks = g.n.div_ceil(chunk);
         let chunks_per_group = n_chunks.div_ceil(n_chunks.clamp(1, DW_GROUPS)).max(1);
         let group_images = chunks_per_group * chunk;
+        // the chunk's gradient as (o, nc*p); a one-image chunk reads it in place
+        let g_t_len = if chunk > 1 { o * chunk * p } else { 0 };
         let mut dx = if want_dx { vec![0f32; g.n * plane] } else { Vec::new() };
         let groups: Vec<(usize, &mut [f32])> = if want_dx {
-            dx.chunks_mut(group_images * plane).enumerate().map(|(i, d)| (i * group_images, d)).collect()
+            slabs(&mut dx, plane, group_images)
         } else {
             (0..g.n).step_by(group_images).map(|n0| (n0, &mut [][..])).collect()
         };
@@ -729,10 +724,8 @@ impl ConvOp {
                     let mut db = vec![0f32; if with_bias { o } else { 0 }];
                     let mut dw_t = vec![0f32; kk * o];
                     let lens = match dx_geom {
-                        Some(_) => {
-                            [kk * chunk * p, o * chunk * p, o * chunk * p, k * k * o * chunk * hw, c * chunk * hw]
-                        }
-                        None => [kk * chunk * p, o * chunk * p, o * chunk * p, 0, 0],
+                        Some(_) => [kk * chunk * p, g_t_len, o * chunk * p, k * k * o * chunk * hw, c * chunk * hw],
+                        None => [kk * chunk * p, g_t_len, o * chunk * p, 0, 0],
                     };
                     with_scratch(lens, |[cols, g_t, g_tt, g_cols, dx_prod]| {
                         for n0 in (g0..g_end).step_by(chunk) {

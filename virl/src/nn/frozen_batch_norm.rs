@@ -7,7 +7,7 @@ use candle_nn::{Init, VarBuilder};
 
 use crate::error::Result;
 use crate::nn::conv2d::with_values;
-use crate::nn::parallel_tasks::{map_tasks, planes_per_task};
+use crate::nn::parallel_tasks::{map_tasks, planes_per_task, slabs};
 
 /// BatchNorm2d as torch computes it in `eval()` mode:
 ///
@@ -125,12 +125,7 @@ impl AffineAct {
         // when there are threads (elementwise: the same values on any thread count).
         let mut y: Vec<f32> = Vec::with_capacity(x.len());
         let per_task = planes_per_task(hw);
-        let slabs: Vec<(usize, &mut [MaybeUninit<f32>])> = y.spare_capacity_mut()[..x.len()]
-            .chunks_mut(per_task * hw)
-            .enumerate()
-            .map(|(i, s)| (i * per_task, s))
-            .collect();
-        map_tasks(slabs, |(p0, slab)| {
+        map_tasks(slabs(&mut y.spare_capacity_mut()[..x.len()], hw, per_task), |(p0, slab)| {
             for (j, yp) in slab.chunks_exact_mut(hw).enumerate() {
                 let p = p0 + j;
                 let (sc, sh) = (ss[p % c], ss[c + p % c]);
@@ -205,11 +200,10 @@ impl AffineAct {
         let mut gx: Vec<f32> = Vec::with_capacity(len);
         let mut gres: Option<Vec<f32>> = rv.map(|_| Vec::with_capacity(len));
         let per_task = planes_per_task(hw);
-        let gx_slabs = gx.spare_capacity_mut()[..len].chunks_mut(per_task * hw);
         let mut gres_slabs = gres.as_mut().map(|gr| gr.spare_capacity_mut()[..len].chunks_mut(per_task * hw));
-        let tasks: Vec<_> = gx_slabs
-            .enumerate()
-            .map(|(i, s)| (i * per_task, s, gres_slabs.as_mut().and_then(Iterator::next)))
+        let tasks: Vec<_> = slabs(&mut gx.spare_capacity_mut()[..len], hw, per_task)
+            .into_iter()
+            .map(|(p0, s)| (p0, s, gres_slabs.as_mut().and_then(Iterator::next)))
             .collect();
         let relu = self.relu;
         let moments: Vec<Vec<(f32, f32)>> = map_tasks(tasks, |(p0, gx_slab, mut gres_slab)| {

@@ -40,6 +40,13 @@ pub(crate) fn planes_per_task(hw: usize) -> usize {
     ((1 << 15) / hw.max(1)).max(1)
 }
 
+/// `buf` cut into slabs of `per_task` units of `unit` entries (the last one shorter), each
+/// with the index of its first unit: the items of [`map_tasks`] over the images or planes of
+/// an array.
+pub(crate) fn slabs<T>(buf: &mut [T], unit: usize, per_task: usize) -> Vec<(usize, &mut [T])> {
+    buf.chunks_mut((unit * per_task).max(1)).enumerate().map(|(i, s)| (i * per_task, s)).collect()
+}
+
 /// `f` of every item, in order of the items: in parallel on rayon's pool when it has several
 /// threads (each task [`single_threaded`]), else one after the other.
 pub(crate) fn map_tasks<T: Send, R: Send>(items: Vec<T>, f: impl Fn(T) -> R + Sync + Send) -> Vec<R> {

@@ -25,7 +25,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, VirlError};
 use crate::nn::conv2d::with_values;
-use crate::nn::parallel_tasks::{map_tasks, planes_per_task};
+use crate::nn::parallel_tasks::{map_tasks, planes_per_task, slabs};
 use crate::nn::Conv2d;
 use crate::nn::FrozenBatchNorm2d;
 
@@ -162,10 +162,11 @@ fn pool_argmax(x: &[f32], n_c: usize, h: usize, w: usize, out: &mut [f32], argma
     let per_task = planes_per_task(h * w);
     // groups of planes in parallel when there are threads (each plane on its own: the same
     // values and indices on any thread count)
-    let outs = out[..n_c * oh * ow].chunks_mut(per_task * oh * ow);
     let mut ams = argmax.map(|am| am[..n_c * oh * ow].chunks_mut(per_task * oh * ow));
-    let tasks: Vec<_> =
-        outs.enumerate().map(|(i, o)| (i * per_task, o, ams.as_mut().and_then(Iterator::next))).collect();
+    let tasks: Vec<_> = slabs(&mut out[..n_c * oh * ow], oh * ow, per_task)
+        .into_iter()
+        .map(|(p0, o)| (p0, o, ams.as_mut().and_then(Iterator::next)))
+        .collect();
     map_tasks(tasks, |(p0, out, mut argmax)| {
         let mut rows_max = Vec::new();
         for (j, out_p) in out.chunks_exact_mut(oh * ow).enumerate() {
@@ -319,9 +320,7 @@ impl candle_core::CustomOp1 for MaxPool3x3S2P1 {
         let per_task = planes_per_task(hw);
         let gx = with_values(grad, |g| {
             let mut gx = vec![0f32; n * c * hw];
-            let tasks: Vec<(usize, &mut [f32])> =
-                gx.chunks_mut(per_task * hw.max(1)).enumerate().map(|(i, s)| (i * per_task, s)).collect();
-            map_tasks(tasks, |(p0, slab)| {
+            map_tasks(slabs(&mut gx, hw, per_task), |(p0, slab)| {
                 let outs = p0 * ohw..(p0 * ohw + slab.len() / hw * ohw);
                 for (&i, &gv) in argmax[outs.clone()].iter().zip(&g[outs]) {
                     slab[i as usize - p0 * hw] += gv;
