@@ -225,6 +225,8 @@ def test_collected_results_report_alike_and_rebuild_what_a_pending_stage_needs(
     (dest / target / "partial.txt").write_text("unfinished work")
 
     assert "no grid.json" in cli("collect", str(tmp_path / "nothing"), "--into", str(dest)).stderr
+    (tmp_path / "a-file").write_text("")
+    assert "not a folder" in cli("collect", str(local_run), "--into", str(tmp_path / "a-file")).stderr
     got = cli("collect", str(local_run), "--into", str(dest), "--results-only")
     assert got.returncode == 0, got.stderr[-3000:]
     summary = json.loads(got.stdout.strip().splitlines()[-1])

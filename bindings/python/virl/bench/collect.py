@@ -65,8 +65,11 @@ def is_results_only(folder: Path) -> bool:
 def reopen(folder: Path) -> None:
     """Makes a results-only stage pending again, so that a run rebuilds its files: its
     ``result.json`` becomes ``result.collected.json`` and the marker goes."""
-    os.replace(folder / "result.json", folder / "result.collected.json")
-    (folder / RESULTS_ONLY_MARKER).unlink()
+    # In this order, and each step skipped once done, so that a reopen cut off half-way is
+    # finished by the next one.
+    if (folder / "result.json").is_file():
+        os.replace(folder / "result.json", folder / "result.collected.json")
+    (folder / RESULTS_ONLY_MARKER).unlink(missing_ok=True)
 
 
 def _copy_stage(src: Path, tmp: Path, results_only: bool, source: Path) -> None:
@@ -84,6 +87,8 @@ def _copy_stage(src: Path, tmp: Path, results_only: bool, source: Path) -> None:
 
 def collect(sources: list[Path], dest: Path, results_only: bool = False) -> Collected:
     """Copies the sources' finished stages into ``dest`` (see the module's doc)."""
+    if dest.exists() and not dest.is_dir():
+        raise InputError(f"{dest}: not a folder")
     grids = []
     for src in sources:
         if not (src / "grid.json").is_file():
