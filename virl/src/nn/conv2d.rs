@@ -27,16 +27,19 @@
 //! transposed), which the gemm crate runs faster than strided, transposed ones; a stride-1
 //! convolution's `dx` is the convolution of `g` with the flipped kernel (no col2im). An input without
 //! gradient (the images) takes `WindowedConvOp`, which computes only the outputs whose
-//! receptive field reaches each image's non-zero bounding box (the rest is the bias, exactly).
-//! Elsewhere the columns are built from shifted, strided views (`narrow`, `reshape`, `cat`)
+//! receptive field reaches each image's non-zero bounding box (the rest is the bias, exactly),
+//! over at most 16 groups of images fixed by the batch size (in parallel, `dW` summed in group
+//! order). Elsewhere the columns are built from shifted, strided views (`narrow`, `reshape`, `cat`)
 //! and differentiated by candle. Parameters are `weight (o, c, k, k)` and optional `bias`, as
 //! in candle-nn and torch.
+
+use std::mem::MaybeUninit;
 
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, DType, Layout, Module, Shape, Tensor};
 use candle_nn::VarBuilder;
 
 use crate::error::Result;
-use crate::nn::parallel_tasks::{map_tasks, slabs};
+use crate::nn::parallel_tasks::{init_slab, map_tasks, slabs};
 use crate::nn::resnet_inference::{matmul, matmul_into, nonzero_window, Window};
 
 /// A square-kernel 2-D convolution with stride and zero padding.
@@ -356,24 +359,44 @@ struct ConvOp(Im2ColGeom);
 /// window (the outputs that reach its non-zero bounding box) is computed, in the forward pass
 /// and in `dW` (the columns outside are zero and add nothing). The masked node images of
 /// VIRL are mostly zero, which makes the stem's columns a small fraction of the dense ones.
+/// The images go in at most [`WINDOWED_GROUPS`] groups of consecutive images (a partition
+/// fixed by the batch size), one task each, in parallel when there are threads: a group
+/// finds its windows, builds their columns, runs its product and writes its images' slab of
+/// the output; in the backward pass each group sums its own `dW` and `db`, and the groups'
+/// sums are added in group order, so the numbers do not depend on the thread count.
 /// The second field is `Some` when a forward pass should keep its columns for the backward
 /// pass (a kernel that trains).
 struct WindowedConvOp(Im2ColGeom, Option<KeptColumns>);
 
-/// A stem forward pass's windows and columns, held for its backward pass (`None` until the
-/// forward pass ran, and again once the backward pass took them).
-type KeptColumns = std::sync::Mutex<Option<(Vec<Window>, Vec<f32>)>>;
+/// One group of images' windows (one per image) and their columns `(k*k*c, total area)`.
+type GroupColumns = (Vec<Window>, Vec<f32>);
+
+/// A stem forward pass's columns, group by group, held for its backward pass (`None` until
+/// the forward pass ran, and again once the backward pass took them).
+type KeptColumns = std::sync::Mutex<Option<Vec<GroupColumns>>>;
 
 /// The most column entries (floats, 256 MiB) a [`WindowedConvOp`] keeps from its forward pass
 /// for its backward pass; larger ones are gathered again. Keeping them removed a second
 /// gather of every window (about 4% of the `small` training step).
 const WINDOWED_KEPT_COLS: usize = 1 << 26;
 
+/// The most groups of images a [`WindowedConvOp`] splits its batch into (a fixed number, so
+/// that the sums of `dW` do not depend on the thread count). At two threads the stem, run
+/// whole on the calling thread, was about a quarter of that thread's serial work in the
+/// `small` training step (`perf record`).
+const WINDOWED_GROUPS: usize = 16;
+
 impl WindowedConvOp {
+    /// Images per group: `n` in at most [`WINDOWED_GROUPS`] groups (at least one image each).
+    fn images_per_group(n: usize) -> usize {
+        n.div_ceil(n.clamp(1, WINDOWED_GROUPS)).max(1)
+    }
+
     /// Each image's output window and the columns `(k*k*c, total)` of all windows, rows
-    /// `(ky, kx, c)`, the windows' positions image after image, row-major.
-    fn windows_and_cols(&self, x: &[f32]) -> (Vec<Window>, Vec<f32>) {
-        let Im2ColGeom { n, c, h, w, k, s, p, oh, ow } = self.0;
+    /// `(ky, kx, c)`, the windows' positions image after image, row-major: for the `g.n`
+    /// images of `x`.
+    fn windows_and_cols(g: Im2ColGeom, x: &[f32]) -> GroupColumns {
+        let Im2ColGeom { n, c, h, w, k, s, p, oh, ow } = g;
         let plane = c * h * w;
         let windows: Vec<Window> =
             (0..n).map(|i| nonzero_window(&x[i * plane..(i + 1) * plane], c, h, w).through(k, s, p, oh, ow)).collect();
@@ -425,85 +448,114 @@ impl WindowedConvOp {
         if x.len() != g.n * g.c * g.h * g.w || c != g.c || k != g.k || bias.is_some_and(|b| b.len() != o) {
             candle_core::bail!("conv: input of {} values, kernel {w_shape:?}, expected {g:?}", x.len());
         }
-        let p = g.oh * g.ow;
-        let mut out = vec![0f32; g.n * o * p];
-        if let Some(b) = bias {
-            for (plane, bv) in out.chunks_exact_mut(p).zip(b.iter().cycle()) {
-                plane.fill(*bv);
-            }
-        }
-        let (windows, cols) = self.windows_and_cols(x);
-        let total: usize = windows.iter().map(Window::area).sum();
-        if total > 0 {
-            let kk = k * k * c;
-            let mut prod = vec![0f32; o * total];
-            matmul(o, total, kk, (&ConvOp(g).w_mat(w, o), kk, 1), (&cols, total, 1), &mut prod);
-            let mut off = 0;
-            for (i, win) in windows.iter().enumerate() {
-                let ww = win.x1 - win.x0;
-                for oc in 0..o {
-                    let b = bias.map_or(0.0, |b| b[oc]);
-                    for y in win.y0..win.y1 {
-                        let src = &prod[oc * total + off + (y - win.y0) * ww..oc * total + off + (y - win.y0 + 1) * ww];
-                        let at = (i * o + oc) * p + y * g.ow;
-                        for (d, v) in out[at + win.x0..at + win.x1].iter_mut().zip(src) {
-                            *d = v + b;
+        let (kk, p, plane) = (k * k * c, g.oh * g.ow, g.c * g.h * g.w);
+        let w_mat = ConvOp(g).w_mat(w, o);
+        let per_group = Self::images_per_group(g.n);
+        let len = g.n * o * p;
+        // Each group writes its images' slab of the output whole: the bias (or zero) and then
+        // the windows' values; no zeroed allocation first.
+        let mut out: Vec<f32> = Vec::with_capacity(len);
+        let groups = map_tasks(slabs(&mut out.spare_capacity_mut()[..len], o * p, per_group), |(n0, slab)| {
+            let ng = slab.len() / (o * p).max(1);
+            // the bias of each entry's channel (its plane's)
+            let slab = init_slab(slab, |i| bias.map_or(0.0, |b| b[(i / p) % o]));
+            let (windows, cols) = Self::windows_and_cols(g.with_images(ng), &x[n0 * plane..(n0 + ng) * plane]);
+            let total: usize = windows.iter().map(Window::area).sum();
+            if total > 0 {
+                with_scratch([o * total], |[prod]| {
+                    matmul(o, total, kk, (&w_mat, kk, 1), (&cols, total, 1), prod);
+                    let mut off = 0;
+                    for (i, win) in windows.iter().enumerate() {
+                        let ww = win.x1 - win.x0;
+                        for oc in 0..o {
+                            let b = bias.map_or(0.0, |b| b[oc]);
+                            for y in win.y0..win.y1 {
+                                let src = &prod
+                                    [oc * total + off + (y - win.y0) * ww..oc * total + off + (y - win.y0 + 1) * ww];
+                                let at = (i * o + oc) * p + y * g.ow;
+                                for (d, v) in slab[at + win.x0..at + win.x1].iter_mut().zip(src) {
+                                    *d = v + b;
+                                }
+                            }
                         }
+                        off += win.area();
                     }
-                }
-                off += win.area();
+                });
             }
-        }
-        if let Some(kept) = self.1.as_ref().filter(|_| cols.len() <= WINDOWED_KEPT_COLS) {
-            *kept.lock().map_err(|_| candle_core::Error::Msg("conv: poisoned columns".into()))? = Some((windows, cols));
+            (windows, cols)
+        });
+        // SAFETY: the slabs cover the first `len` entries, and each task wrote its slab whole.
+        unsafe { out.set_len(len) };
+        let kept_len: usize = groups.iter().map(|(_, cols)| cols.len()).sum();
+        if let Some(kept) = self.1.as_ref().filter(|_| kept_len <= WINDOWED_KEPT_COLS) {
+            *kept.lock().map_err(|_| candle_core::Error::Msg("conv: poisoned columns".into()))? = Some(groups);
         }
         Ok((CpuStorage::F32(out), Shape::from((g.n, o, g.oh, g.ow))))
     }
 
-    /// `(dW, db)`.
+    /// `(dW, db)`: each group's sums (its columns kept by the forward pass, or gathered again),
+    /// added in group order.
     fn bwd_all(&self, x: &Tensor, w: &Tensor, grad: &Tensor) -> candle_core::Result<(Tensor, Tensor)> {
         let g = self.0;
         let (o, c, k, _) = w.dims4()?;
-        let (kk, p) = (k * k * c, g.oh * g.ow);
-        let kept = self.1.as_ref().and_then(|k| k.lock().ok()?.take());
-        let (windows, cols) = match kept {
-            Some(kept) => kept,
-            None => with_values(x, |xv| self.windows_and_cols(xv))?,
+        let (kk, p, plane) = (k * k * c, g.oh * g.ow, g.c * g.h * g.w);
+        let per_group = Self::images_per_group(g.n);
+        let starts: Vec<usize> = (0..g.n).step_by(per_group).collect();
+        let kept = self.1.as_ref().and_then(|k| k.lock().ok()?.take()).filter(|kept| kept.len() == starts.len());
+        let items: Vec<(usize, Option<GroupColumns>)> = match kept {
+            Some(kept) => starts.into_iter().zip(kept.into_iter().map(Some)).collect(),
+            None => starts.into_iter().map(|n0| (n0, None)).collect(),
         };
-        let total: usize = windows.iter().map(Window::area).sum();
-        // the gradient at the windows' positions, (o, total), and db over every position
-        let (g_win, db) = with_values(grad, |gv| {
-            let mut g_win = vec![0f32; o * total];
-            let mut db = vec![0f32; o];
-            for (plane, d) in gv.chunks_exact(p).zip((0..o).cycle()) {
-                db[d] += plane.iter().sum::<f32>();
-            }
-            let mut off = 0;
-            for (i, win) in windows.iter().enumerate() {
-                let ww = win.x1 - win.x0;
-                for oc in 0..o {
-                    for y in win.y0..win.y1 {
-                        let at = (i * o + oc) * p + y * g.ow;
-                        let dst = oc * total + off + (y - win.y0) * ww;
-                        g_win[dst..dst + ww].copy_from_slice(&gv[at + win.x0..at + win.x1]);
+        let sums = with_values(x, |xv| {
+            with_values(grad, |gv| {
+                map_tasks(items, |(n0, kept)| {
+                    let ng = per_group.min(g.n - n0);
+                    let (windows, cols) = kept.unwrap_or_else(|| {
+                        Self::windows_and_cols(g.with_images(ng), &xv[n0 * plane..(n0 + ng) * plane])
+                    });
+                    let gv = &gv[n0 * o * p..(n0 + ng) * o * p];
+                    let total: usize = windows.iter().map(Window::area).sum();
+                    // db over every position of the group's images
+                    let mut db = vec![0f32; o];
+                    for (plane_g, d) in gv.chunks_exact(p.max(1)).zip((0..o).cycle()) {
+                        db[d] += plane_g.iter().sum::<f32>();
                     }
-                }
-                off += win.area();
-            }
-            (g_win, db)
-        })?;
+                    let mut dw_t = vec![0f32; kk * o];
+                    if total > 0 {
+                        with_scratch([o * total, total * o], |[g_win, g_tt]| {
+                            // the gradient at the windows' positions, (o, total)
+                            let mut off = 0;
+                            for (i, win) in windows.iter().enumerate() {
+                                let ww = win.x1 - win.x0;
+                                for oc in 0..o {
+                                    for y in win.y0..win.y1 {
+                                        let at = (i * o + oc) * p + y * g.ow;
+                                        let dst = oc * total + off + (y - win.y0) * ww;
+                                        g_win[dst..dst + ww].copy_from_slice(&gv[at + win.x0..at + win.x1]);
+                                    }
+                                }
+                                off += win.area();
+                            }
+                            // dW^T (kk, o) = cols (kk, total) @ g_win^T (total, o), both row-major
+                            transpose_into(g_win, o, total, g_tt);
+                            matmul(kk, o, total, (&cols, total, 1), (g_tt, o, 1), &mut dw_t);
+                        });
+                    }
+                    (dw_t, db)
+                })
+            })
+        })??;
+        // the groups' sums, in group order
+        let (mut dw_t, mut db) = (vec![0f32; kk * o], vec![0f32; o]);
+        for (dw_g, db_g) in sums {
+            dw_t.iter_mut().zip(&dw_g).for_each(|(a, b)| *a += b);
+            db.iter_mut().zip(&db_g).for_each(|(a, b)| *a += b);
+        }
         let mut dw = vec![0f32; o * kk];
-        if total > 0 {
-            // dW^T (kk, o) = cols (kk, total) @ g_win^T (total, o), both operands row-major
-            let mut g_tt = vec![0f32; total * o];
-            transpose_into(&g_win, o, total, &mut g_tt);
-            let mut dw_t = vec![0f32; kk * o];
-            matmul(kk, o, total, (&cols, total, 1), (&g_tt, o, 1), &mut dw_t);
-            for oc in 0..o {
-                for ci in 0..c {
-                    for t in 0..k * k {
-                        dw[(oc * c + ci) * k * k + t] = dw_t[(t * c + ci) * o + oc];
-                    }
+        for oc in 0..o {
+            for ci in 0..c {
+                for t in 0..k * k {
+                    dw[(oc * c + ci) * k * k + t] = dw_t[(t * c + ci) * o + oc];
                 }
             }
         }
@@ -711,15 +763,17 @@ impl ConvOp {
         let group_images = chunks_per_group * chunk;
         // the chunk's gradient as (o, nc*p); a one-image chunk reads it in place
         let g_t_len = if chunk > 1 { o * chunk * p } else { 0 };
-        let mut dx = if want_dx { vec![0f32; g.n * plane] } else { Vec::new() };
-        let groups: Vec<(usize, &mut [f32])> = if want_dx {
-            slabs(&mut dx, plane, group_images)
+        // each group zeroes its own images' slab of `dx` (in parallel, not here)
+        let mut dx: Vec<f32> = Vec::with_capacity(if want_dx { g.n * plane } else { 0 });
+        let groups: Vec<(usize, &mut [MaybeUninit<f32>])> = if want_dx {
+            slabs(&mut dx.spare_capacity_mut()[..g.n * plane], plane, group_images)
         } else {
             (0..g.n).step_by(group_images).map(|n0| (n0, &mut [][..])).collect()
         };
         let sums = with_values(x, |xv| {
             with_values(grad, |gv| {
                 map_tasks(groups, |(g0, dx_group)| {
+                    let dx_group = init_slab(dx_group, |_| 0.0);
                     let g_end = (g0 + group_images).min(g.n);
                     let mut db = vec![0f32; if with_bias { o } else { 0 }];
                     let mut dw_t = vec![0f32; kk * o];
@@ -796,6 +850,11 @@ impl ConvOp {
                 })
             })
         })??;
+        if want_dx {
+            // SAFETY: the groups' slabs cover the first `g.n * plane` entries, and each group
+            // zeroed its slab whole before writing into it.
+            unsafe { dx.set_len(g.n * plane) };
+        }
         // the groups' sums, in group order
         let mut sums = sums.into_iter();
         let (mut dw_t, mut db) = sums.next().unwrap_or_else(|| (vec![0f32; kk * o], vec![0f32; o]));
@@ -1065,6 +1124,57 @@ mod tests {
                 assert!(max_diff(a, want) <= 1e-5 * scale, "gradient {c} {o} {k} {s} {p}: {}", max_diff(a, want));
             }
         }
+    }
+
+    #[test]
+    fn windowed_op_gives_the_same_bits_on_any_thread_count_and_with_its_columns_gathered_again() {
+        let dev = &Device::Cpu;
+        // 37 masked images in 13 groups of three and one of one, boxes of every size
+        let (n, c, o, k, s, p, h, w) = (37, 3, 4, 7, 2, 3, 20, 17);
+        let mut xv =
+            Tensor::rand(0.1f32, 1.0, (n, c, h, w), dev).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        for i in 0..n {
+            let (r0, c0) = (i % h, (3 * i) % w);
+            let (r1, c1) = ((r0 + i % 7).min(h), (c0 + i % 5 + 1).min(w));
+            for ci in 0..c {
+                for r in 0..h {
+                    for col in 0..w {
+                        if !((r0..r1).contains(&r) && (c0..c1).contains(&col)) {
+                            xv[((i * c + ci) * h + r) * w + col] = 0.0;
+                        }
+                    }
+                }
+            }
+        }
+        let x = Tensor::from_vec(xv, (n, c, h, w), dev).unwrap();
+        let wt = Var::randn(0f32, 1f32, (o, c, k, k), dev).unwrap();
+        let b = Var::randn(0f32, 1f32, o, dev).unwrap();
+        let (oh, ow) = ((h + 2 * p - k) / s + 1, (w + 2 * p - k) / s + 1);
+        let g = Im2ColGeom { n, c, h, w, k, s, p, oh, ow };
+        let r = Tensor::randn(0f32, 1f32, (n, o, oh, ow), dev).unwrap();
+        let bits = |t: &Tensor| -> Vec<u32> {
+            t.flatten_all().unwrap().to_vec1::<f32>().unwrap().iter().map(|v| v.to_bits()).collect()
+        };
+        // (output, dW, db) with the forward pass's columns kept or gathered again
+        let run = |threads: usize, keep: bool| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| {
+                let kept = keep.then(|| std::sync::Mutex::new(None));
+                let y = x.apply_op3(wt.as_tensor(), b.as_tensor(), WindowedConvOp(g, kept)).unwrap();
+                let grads = (&y * &r).unwrap().sum_all().unwrap().backward().unwrap();
+                [bits(&y), bits(grads.get(&wt).unwrap()), bits(grads.get(&b).unwrap())]
+            })
+        };
+        let one = run(1, true);
+        assert!(run(1, false) == one, "columns gathered again");
+        for threads in [2, 3] {
+            assert!(run(threads, true) == one, "{threads} threads");
+            assert!(run(threads, false) == one, "{threads} threads, columns gathered again");
+        }
+        // and the values of the dense convolution
+        let conv = Conv2d::from_parts(wt.as_tensor().clone(), Some(b.as_tensor().clone()), s, p);
+        let y = x.apply_op3(wt.as_tensor(), b.as_tensor(), WindowedConvOp(g, None)).unwrap();
+        assert!(max_diff(&y, &conv.forward_with(&x, true).unwrap()) < 1e-4);
     }
 
     #[test]

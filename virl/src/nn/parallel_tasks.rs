@@ -5,6 +5,7 @@
 //! tasks is fixed by the shapes alone), so results are the same on any machine.
 
 use std::cell::Cell;
+use std::mem::MaybeUninit;
 
 use rayon::prelude::*;
 
@@ -45,6 +46,16 @@ pub(crate) fn planes_per_task(hw: usize) -> usize {
 /// an array.
 pub(crate) fn slabs<T>(buf: &mut [T], unit: usize, per_task: usize) -> Vec<(usize, &mut [T])> {
     buf.chunks_mut((unit * per_task).max(1)).enumerate().map(|(i, s)| (i * per_task, s)).collect()
+}
+
+/// `slab` with entry `i` set to `value(i)`, as initialised floats: a task's first write to its
+/// slab of an output allocated without zeroing.
+pub(crate) fn init_slab(slab: &mut [MaybeUninit<f32>], mut value: impl FnMut(usize) -> f32) -> &mut [f32] {
+    for (i, d) in slab.iter_mut().enumerate() {
+        d.write(value(i));
+    }
+    // SAFETY: every entry of the slab was written just above.
+    unsafe { std::slice::from_raw_parts_mut(slab.as_mut_ptr().cast::<f32>(), slab.len()) }
 }
 
 /// `f` of every item, in order of the items: in parallel on rayon's pool when it has several
