@@ -338,6 +338,27 @@ fn transpose_into(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) {
     }
 }
 
+/// The groups' `(dW^T (k*k*c, o), db)` of a convolution's backward pass added in group order
+/// (zeros when there is no group), and `dW` in the kernel's layout `(o, c, k, k)`.
+fn sum_group_grads(sums: Vec<(Vec<f32>, Vec<f32>)>, o: usize, c: usize, k: usize) -> (Vec<f32>, Vec<f32>) {
+    let kk = k * k * c;
+    let mut sums = sums.into_iter();
+    let (mut dw_t, mut db) = sums.next().unwrap_or_else(|| (vec![0f32; kk * o], vec![0f32; o]));
+    for (dw_g, db_g) in sums {
+        dw_t.iter_mut().zip(&dw_g).for_each(|(a, b)| *a += b);
+        db.iter_mut().zip(&db_g).for_each(|(a, b)| *a += b);
+    }
+    let mut dw = vec![0f32; o * kk];
+    for oc in 0..o {
+        for ci in 0..c {
+            for t in 0..k * k {
+                dw[(oc * c + ci) * k * k + t] = dw_t[(t * c + ci) * o + oc];
+            }
+        }
+    }
+    (dw, db)
+}
+
 /// Runs `f` on the values of a CPU f32 tensor (made contiguous first).
 pub(crate) fn with_values<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> candle_core::Result<R> {
     let t = t.contiguous()?;
@@ -545,20 +566,7 @@ impl WindowedConvOp {
                 })
             })
         })??;
-        // the groups' sums, in group order
-        let (mut dw_t, mut db) = (vec![0f32; kk * o], vec![0f32; o]);
-        for (dw_g, db_g) in sums {
-            dw_t.iter_mut().zip(&dw_g).for_each(|(a, b)| *a += b);
-            db.iter_mut().zip(&db_g).for_each(|(a, b)| *a += b);
-        }
-        let mut dw = vec![0f32; o * kk];
-        for oc in 0..o {
-            for ci in 0..c {
-                for t in 0..k * k {
-                    dw[(oc * c + ci) * k * k + t] = dw_t[(t * c + ci) * o + oc];
-                }
-            }
-        }
+        let (dw, db) = sum_group_grads(sums, o, c, k);
         let dev = x.device();
         Ok((Tensor::from_vec(dw, w.dims(), dev)?, Tensor::from_vec(db, o, dev)?))
     }
@@ -855,21 +863,7 @@ impl ConvOp {
             // zeroed its slab whole before writing into it.
             unsafe { dx.set_len(g.n * plane) };
         }
-        // the groups' sums, in group order
-        let mut sums = sums.into_iter();
-        let (mut dw_t, mut db) = sums.next().unwrap_or_else(|| (vec![0f32; kk * o], vec![0f32; o]));
-        for (dw_g, db_g) in sums {
-            dw_t.iter_mut().zip(&dw_g).for_each(|(a, b)| *a += b);
-            db.iter_mut().zip(&db_g).for_each(|(a, b)| *a += b);
-        }
-        let mut dw = vec![0f32; o * kk];
-        for oc in 0..o {
-            for ci in 0..c {
-                for t in 0..k * k {
-                    dw[(oc * c + ci) * k * k + t] = dw_t[(t * c + ci) * o + oc];
-                }
-            }
-        }
+        let (dw, db) = sum_group_grads(sums, o, c, k);
         let dev = x.device();
         let dx = if want_dx { Some(Tensor::from_vec(dx, (g.n, g.c, g.h, g.w), dev)?) } else { None };
         let db = if with_bias { Some(Tensor::from_vec(db, o, dev)?) } else { None };
