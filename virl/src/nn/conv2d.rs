@@ -95,16 +95,16 @@ impl Conv2d {
 
 /// Geometry of one convolution's im2col.
 #[derive(Debug, Clone, Copy)]
-struct Im2ColGeom {
-    n: usize,
-    c: usize,
-    h: usize,
-    w: usize,
-    k: usize,
-    s: usize,
-    p: usize,
-    oh: usize,
-    ow: usize,
+pub(crate) struct Im2ColGeom {
+    pub(crate) n: usize,
+    pub(crate) c: usize,
+    pub(crate) h: usize,
+    pub(crate) w: usize,
+    pub(crate) k: usize,
+    pub(crate) s: usize,
+    pub(crate) p: usize,
+    pub(crate) oh: usize,
+    pub(crate) ow: usize,
 }
 
 /// The outputs `lo..hi` (of `out`) whose input `s * i + kofs - p` lies inside `0..size`, for a
@@ -150,7 +150,7 @@ impl Im2ColGeom {
     }
 }
 
-fn f32_slice<'a>(storage: &'a CpuStorage, layout: &Layout, op: &str) -> candle_core::Result<&'a [f32]> {
+pub(crate) fn f32_slice<'a>(storage: &'a CpuStorage, layout: &Layout, op: &str) -> candle_core::Result<&'a [f32]> {
     let CpuStorage::F32(v) = storage else {
         candle_core::bail!("{op}: f32 only");
     };
@@ -387,14 +387,14 @@ struct ConvOp(Im2ColGeom);
 /// sums are added in group order, so the numbers do not depend on the thread count.
 /// The second field is `Some` when a forward pass should keep its columns for the backward
 /// pass (a kernel that trains).
-struct WindowedConvOp(Im2ColGeom, Option<KeptColumns>);
+pub(crate) struct WindowedConvOp(pub(crate) Im2ColGeom, pub(crate) Option<KeptColumns>);
 
 /// One group of images' windows (one per image) and their columns `(k*k*c, total area)`.
-type GroupColumns = (Vec<Window>, Vec<f32>);
+pub(crate) type GroupColumns = (Vec<Window>, Vec<f32>);
 
 /// A stem forward pass's columns, group by group, held for its backward pass (`None` until
 /// the forward pass ran, and again once the backward pass took them).
-type KeptColumns = std::sync::Mutex<Option<Vec<GroupColumns>>>;
+pub(crate) type KeptColumns = std::sync::Mutex<Option<Vec<GroupColumns>>>;
 
 /// The most column entries (floats, 256 MiB) a [`WindowedConvOp`] keeps from its forward pass
 /// for its backward pass; larger ones are gathered again. Keeping them removed a second
@@ -457,7 +457,7 @@ impl WindowedConvOp {
         (windows, cols)
     }
 
-    fn fwd(
+    pub(crate) fn fwd(
         &self,
         x: &[f32],
         w: &[f32],
@@ -516,7 +516,7 @@ impl WindowedConvOp {
 
     /// `(dW, db)`: each group's sums (its columns kept by the forward pass, or gathered again),
     /// added in group order.
-    fn bwd_all(&self, x: &Tensor, w: &Tensor, grad: &Tensor) -> candle_core::Result<(Tensor, Tensor)> {
+    pub(crate) fn bwd_all(&self, x: &Tensor, w: &Tensor, grad: &Tensor) -> candle_core::Result<(Tensor, Tensor)> {
         let g = self.0;
         let (o, c, k, _) = w.dims4()?;
         let (kk, p, plane) = (k * k * c, g.oh * g.ow, g.c * g.h * g.w);
@@ -958,10 +958,11 @@ impl Conv2d {
         Tensor::cat(&views, 0)?.reshape((k * k * c, n * oh * ow))
     }
 
-    fn forward_with(&self, xs: &Tensor, use_views: bool) -> candle_core::Result<Tensor> {
+    /// The geometry of this convolution on `xs (n, c, h, w)`; an error when the shapes do not fit.
+    pub(crate) fn geometry(&self, xs: &Tensor) -> candle_core::Result<Im2ColGeom> {
         // (n, c, h, w), kernel (o, c, k, k)
         let (n, c, h, w) = xs.dims4()?;
-        let (o, c_k, k, k2) = self.weight.dims4()?;
+        let (_, c_k, k, k2) = self.weight.dims4()?;
         if c != c_k || k != k2 {
             candle_core::bail!("conv2d: input has {c} channels, kernel {:?}", self.weight.dims());
         }
@@ -970,7 +971,13 @@ impl Conv2d {
             candle_core::bail!("conv2d: input {h}x{w} smaller than kernel {k} with padding {p}");
         }
         let (oh, ow) = ((h + 2 * p - k) / s + 1, (w + 2 * p - k) / s + 1);
-        let g = Im2ColGeom { n, c, h, w, k, s, p, oh, ow };
+        Ok(Im2ColGeom { n, c, h, w, k, s, p, oh, ow })
+    }
+
+    fn forward_with(&self, xs: &Tensor, use_views: bool) -> candle_core::Result<Tensor> {
+        let g = self.geometry(xs)?;
+        let Im2ColGeom { n, c, k, oh, ow, .. } = g;
+        let o = self.weight.dim(0)?;
         let fused = !use_views && xs.device().is_cpu() && xs.dtype() == DType::F32 && self.weight.dtype() == DType::F32;
         if fused {
             let (x, w) = (xs.contiguous()?, self.weight.contiguous()?);

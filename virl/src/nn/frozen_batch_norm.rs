@@ -94,8 +94,8 @@ impl Module for FrozenBatchNorm2d {
 }
 
 /// `act(x * ss[0, c] + ss[1, c] [+ residual])` over `(n, c, h, w)`.
-struct AffineAct {
-    relu: bool,
+pub(crate) struct AffineAct {
+    pub(crate) relu: bool,
 }
 
 fn cpu_f32<'a>(storage: &'a CpuStorage, layout: &Layout, what: &str) -> candle_core::Result<&'a [f32]> {
@@ -105,7 +105,7 @@ fn cpu_f32<'a>(storage: &'a CpuStorage, layout: &Layout, what: &str) -> candle_c
 }
 
 impl AffineAct {
-    fn fwd(
+    pub(crate) fn fwd(
         &self,
         x: &[f32],
         ss: &[f32],
@@ -181,7 +181,7 @@ impl AffineAct {
 
     /// `(d x, d (scale, shift), d residual)` from the values of `x (n, c, hw)`, `ss (2, c)`,
     /// the residual and the output gradient `g`.
-    fn grads(
+    pub(crate) fn grads(
         &self,
         xv: &[f32],
         ssv: &[f32],

@@ -13,6 +13,7 @@ mod object_decoder;
 mod parallel_tasks;
 mod resnet;
 mod resnet_inference;
+mod stem;
 mod transformer_conv;
 mod unet_decoder;
 

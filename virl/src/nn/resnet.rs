@@ -26,6 +26,7 @@ use serde::{Deserialize, Serialize};
 use crate::error::{Result, VirlError};
 use crate::nn::conv2d::with_values;
 use crate::nn::parallel_tasks::{map_tasks, planes_per_task, slabs};
+use crate::nn::stem::stem_forward;
 use crate::nn::Conv2d;
 use crate::nn::FrozenBatchNorm2d;
 
@@ -146,7 +147,7 @@ struct MaxPool3x3S2P1 {
 }
 
 /// Output size of the pool along one side.
-fn pool_out(size: usize) -> usize {
+pub(crate) fn pool_out(size: usize) -> usize {
     size.div_ceil(2)
 }
 
@@ -154,7 +155,7 @@ fn pool_out(size: usize) -> usize {
 /// when given, the input index of its window's first maximum (row-major; a NaN wins, the
 /// last one when several) into `argmax`. A plane without NaN takes [`pool_plane_separable`],
 /// the others [`pool_plane_search`]; both give the same values and indices.
-fn pool_argmax(x: &[f32], n_c: usize, h: usize, w: usize, out: &mut [f32], argmax: Option<&mut [u32]>) {
+pub(crate) fn pool_argmax(x: &[f32], n_c: usize, h: usize, w: usize, out: &mut [f32], argmax: Option<&mut [u32]>) {
     let (oh, ow) = (pool_out(h), pool_out(w));
     if n_c * h * w == 0 {
         return;
@@ -315,21 +316,24 @@ impl candle_core::CustomOp1 for MaxPool3x3S2P1 {
                 &searched
             }
         };
-        // each plane's outputs scatter into that plane (groups of planes in parallel)
-        let (hw, ohw) = (h * w, pool_out(h) * pool_out(w));
-        let per_task = planes_per_task(hw);
-        let gx = with_values(grad, |g| {
-            let mut gx = vec![0f32; n * c * hw];
-            map_tasks(slabs(&mut gx, hw, per_task), |(p0, slab)| {
-                let outs = p0 * ohw..(p0 * ohw + slab.len() / hw * ohw);
-                for (&i, &gv) in argmax[outs.clone()].iter().zip(&g[outs]) {
-                    slab[i as usize - p0 * hw] += gv;
-                }
-            });
-            gx
-        })?;
+        let gx = with_values(grad, |g| pool_scatter(argmax, g, n * c, h, w))?;
         Ok(Some(Tensor::from_vec(gx, (n, c, h, w), arg.device())?))
     }
+}
+
+/// The pool's input gradient `(n_c, h, w)`: each output's gradient `g` added at its window's
+/// first maximum `argmax` (torch's rule). Each plane's outputs scatter into that plane, groups
+/// of planes in parallel.
+pub(crate) fn pool_scatter(argmax: &[u32], g: &[f32], n_c: usize, h: usize, w: usize) -> Vec<f32> {
+    let (hw, ohw) = (h * w, pool_out(h) * pool_out(w));
+    let mut gx = vec![0f32; n_c * hw];
+    map_tasks(slabs(&mut gx, hw, planes_per_task(hw)), |(p0, slab)| {
+        let outs = p0 * ohw..(p0 * ohw + slab.len() / hw * ohw);
+        for (&i, &gv) in argmax[outs.clone()].iter().zip(&g[outs]) {
+            slab[i as usize - p0 * hw] += gv;
+        }
+    });
+    gx
 }
 
 /// Max pooling with a 3x3 window, stride 2 and padding 1 (torch's `MaxPool2d(3, 2, 1)`).
@@ -417,7 +421,7 @@ impl ResNet {
     /// The stem: `(n, 3, h, w)` -> conv 7x7/2, BN, ReLU -> `(n, c0, h/2, w/2)` -> max pool 3x3/2
     /// -> `(n, c0, h/4, w/4)` (sizes rounded up).
     fn stem(&self, xs: &Tensor) -> candle_core::Result<Tensor> {
-        max_pool_3x3_s2_p1(&self.bn1.forward_act(&self.conv1.forward(xs)?, None, true)?)
+        stem_forward(&self.conv1, &self.bn1, xs)
     }
 
     /// Global average pool and optional `fc` of the last stage's output: `(n, c, h', w')` ->
