@@ -340,13 +340,19 @@ fn transpose_into(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) {
 
 /// The groups' `(dW^T (k*k*c, o), db)` of a convolution's backward pass added in group order
 /// (zeros when there is no group), and `dW` in the kernel's layout `(o, c, k, k)`.
-fn sum_group_grads(sums: Vec<(Vec<f32>, Vec<f32>)>, o: usize, c: usize, k: usize) -> (Vec<f32>, Vec<f32>) {
+fn sum_group_grads(sums: &[(Vec<f32>, Vec<f32>)], o: usize, c: usize, k: usize) -> (Vec<f32>, Vec<f32>) {
     let kk = k * k * c;
-    let mut sums = sums.into_iter();
-    let (mut dw_t, mut db) = sums.next().unwrap_or_else(|| (vec![0f32; kk * o], vec![0f32; o]));
-    for (dw_g, db_g) in sums {
-        dw_t.iter_mut().zip(&dw_g).for_each(|(a, b)| *a += b);
-        db.iter_mut().zip(&db_g).for_each(|(a, b)| *a += b);
+    let Some(((mut dw_t, mut db), rest)) = sums.split_first().map(|(first, rest)| (first.clone(), rest)) else {
+        return (vec![0f32; o * kk], vec![0f32; o]);
+    };
+    // each entry summed over the groups in group order; ranges of entries in parallel
+    map_tasks(slabs(&mut dw_t, 1, 1 << 14), |(i0, slab)| {
+        for (dw_g, _) in rest {
+            slab.iter_mut().zip(&dw_g[i0..]).for_each(|(a, b)| *a += b);
+        }
+    });
+    for (_, db_g) in rest {
+        db.iter_mut().zip(db_g).for_each(|(a, b)| *a += b);
     }
     let mut dw = vec![0f32; o * kk];
     for oc in 0..o {
@@ -566,7 +572,7 @@ impl WindowedConvOp {
                 })
             })
         })??;
-        let (dw, db) = sum_group_grads(sums, o, c, k);
+        let (dw, db) = sum_group_grads(&sums, o, c, k);
         let dev = x.device();
         Ok((Tensor::from_vec(dw, w.dims(), dev)?, Tensor::from_vec(db, o, dev)?))
     }
@@ -863,7 +869,7 @@ impl ConvOp {
             // zeroed its slab whole before writing into it.
             unsafe { dx.set_len(g.n * plane) };
         }
-        let (dw, db) = sum_group_grads(sums, o, c, k);
+        let (dw, db) = sum_group_grads(&sums, o, c, k);
         let dev = x.device();
         let dx = if want_dx { Some(Tensor::from_vec(dx, (g.n, g.c, g.h, g.w), dev)?) } else { None };
         let db = if with_bias { Some(Tensor::from_vec(db, o, dev)?) } else { None };
