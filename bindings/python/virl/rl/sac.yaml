@@ -81,7 +81,7 @@ presets:
   # the long stick needs 30k steps (1.0). Seed 1: medium 0.69, short 0.41; long stick seed 2's
   # critics diverge (0.22 at 30k), which network.critic_norm=layer_norm prevents (1.00 / 1.00 /
   # 0.99 on seeds 0-2). With LayerNorm critics (this preset), 200k steps, seeds 0-2: medium stick
-  # 0.80 / 0.79 / 0.99, gripper 0.83 / 0.60 / 0.96; short stick 0.51 (seed 0).
+  # 0.80 / 0.79 / 0.99, gripper 0.83 / 0.60 / 0.96, short stick 0.51 / 0.59 / 0.31.
   # Why each setting differs from `paper`: examples/sac/README.md.
   cpu:
     env:
