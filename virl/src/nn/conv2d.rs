@@ -379,7 +379,7 @@ pub(crate) fn with_values<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> candle_
 /// `dW = g @ cols^T`, `dx = col2im(W^T @ g)` (skipped when `x` needs no gradient, as for the
 /// input image) and `db = sum g`, so neither the columns nor their gradient (9x the input of
 /// a 3x3 convolution) become tensors of the graph.
-struct ConvOp(Im2ColGeom);
+pub(crate) struct ConvOp(pub(crate) Im2ColGeom);
 
 /// [`ConvOp`] for an input that needs no gradient (the input images): an output position
 /// whose receptive field holds only zeros of its image is the bias, so only each image's
@@ -684,7 +684,7 @@ impl ConvOp {
         m
     }
 
-    fn fwd(
+    pub(crate) fn fwd(
         &self,
         x: &[f32],
         w: &[f32],
@@ -734,7 +734,7 @@ impl ConvOp {
     /// chunk of images (as the forward pass), in groups of chunks: the columns are recomputed,
     /// the group's `dW += g @ cols^T` and `dx = col2im(W^T @ g)` (or the flipped kernel's
     /// convolution) for the chunk's images; then the groups' `dW` summed in order.
-    fn bwd_all(
+    pub(crate) fn bwd_all(
         &self,
         x: &Tensor,
         w: &Tensor,

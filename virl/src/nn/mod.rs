@@ -5,6 +5,7 @@
 //! interpolation it needs ([`interpolate_bilinear`], with a backward that candle 0.11 lacks).
 
 mod conv2d;
+mod conv_affine;
 mod frozen_batch_norm;
 mod graph_transformer;
 mod interaction_network;

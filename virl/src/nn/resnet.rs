@@ -25,6 +25,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, VirlError};
 use crate::nn::conv2d::with_values;
+use crate::nn::conv_affine::conv_bn_act;
 use crate::nn::parallel_tasks::{map_tasks, planes_per_task, slabs};
 use crate::nn::stem::stem_forward;
 use crate::nn::Conv2d;
@@ -126,9 +127,9 @@ impl BasicBlock {
 
 impl Module for BasicBlock {
     fn forward(&self, xs: &Tensor) -> candle_core::Result<Tensor> {
-        let out = self.bn1.forward_act(&self.conv1.forward(xs)?, None, true)?;
+        let out = conv_bn_act(&self.conv1, &self.bn1, xs, true)?;
         let identity = match &self.downsample {
-            Some((conv, bn)) => bn.forward(&conv.forward(xs)?)?,
+            Some((conv, bn)) => conv_bn_act(conv, bn, xs, false)?,
             None => xs.clone(),
         };
         // relu(bn2(conv2(out)) + identity), fused
