@@ -107,16 +107,13 @@ impl CustomOp3 for ConvAffineOp {
 
 #[cfg(test)]
 mod tests {
-    use candle_core::{DType, Device, Module, Tensor, Var};
+    use candle_core::{DType, Device, Module, Var};
     use candle_nn::{VarBuilder, VarMap};
 
+    use crate::nn::test_support::{move_batch_norm, output_and_gradient_bits};
     use crate::nn::{Conv2d, FrozenBatchNorm2d};
 
     use super::conv_bn_act;
-
-    fn bits(t: &Tensor) -> Vec<u32> {
-        t.flatten_all().unwrap().to_vec1::<f32>().unwrap().iter().map(|v| v.to_bits()).collect()
-    }
 
     #[test]
     fn the_fused_pair_gives_the_two_layers_values_and_gradients_to_the_bit() {
@@ -129,11 +126,7 @@ mod tests {
             let vb = VarBuilder::from_varmap(&vm, DType::F32, dev);
             let conv = Conv2d::new(c, o, k, s, p, false, vb.pp("conv")).unwrap();
             let bn = FrozenBatchNorm2d::new(o, vb.pp("bn")).unwrap();
-            for (name, v) in vm.data().lock().unwrap().iter() {
-                if name.starts_with("bn") {
-                    v.set(&Tensor::randn(0.3f32, 0.5, o, dev).unwrap().abs().unwrap()).unwrap();
-                }
-            }
+            move_batch_norm(&vm, "bn", o, dev);
             let x = Var::randn(0f32, 1f32, (n, c, h, h), dev).unwrap();
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
             let run = |fused: bool| {
@@ -143,19 +136,7 @@ mod tests {
                     } else {
                         bn.forward_act(&conv.forward(x.as_tensor()).unwrap(), None, relu).unwrap()
                     };
-                    let r: Vec<f32> = (0..y.elem_count()).map(|i| ((i * 7919) % 13) as f32 - 6.0).collect();
-                    let grads = (&y * Tensor::from_vec(r, y.dims(), dev).unwrap())
-                        .unwrap()
-                        .sum_all()
-                        .unwrap()
-                        .backward()
-                        .unwrap();
-                    let data = vm.data().lock().unwrap();
-                    let mut names: Vec<&String> = data.keys().collect();
-                    names.sort();
-                    let mut got = vec![bits(&y), bits(grads.get(&x).unwrap())];
-                    got.extend(names.into_iter().filter_map(|name| grads.get(&data[name]).map(bits)));
-                    got
+                    output_and_gradient_bits(&y, &[&x], &vm)
                 })
             };
             let (fused, plain) = (run(true), run(false));

@@ -15,6 +15,8 @@ mod parallel_tasks;
 mod resnet;
 mod resnet_inference;
 mod stem;
+#[cfg(test)]
+mod test_support;
 mod transformer_conv;
 mod unet_decoder;
 

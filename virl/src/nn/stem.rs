@@ -148,13 +148,10 @@ mod tests {
     use candle_nn::{VarBuilder, VarMap};
 
     use crate::nn::resnet::max_pool_3x3_s2_p1;
+    use crate::nn::test_support::{move_batch_norm, output_and_gradient_bits};
     use crate::nn::{Conv2d, FrozenBatchNorm2d};
 
     use super::stem_forward;
-
-    fn bits(t: &Tensor) -> Vec<u32> {
-        t.flatten_all().unwrap().to_vec1::<f32>().unwrap().iter().map(|v| v.to_bits()).collect()
-    }
 
     #[test]
     fn the_fused_stem_gives_the_three_layers_values_and_gradients_to_the_bit() {
@@ -182,11 +179,7 @@ mod tests {
             let conv = Conv2d::new(3, 8, 7, 2, 3, false, vb.pp("conv1")).unwrap();
             let bn = FrozenBatchNorm2d::new(8, vb.pp("bn1")).unwrap();
             // a BatchNorm that is not the identity: weight, bias and statistics moved
-            for (name, v) in vm.data().lock().unwrap().iter() {
-                if name.starts_with("bn1") {
-                    v.set(&Tensor::randn(0.5f32, 0.4, 8, dev).unwrap().abs().unwrap()).unwrap();
-                }
-            }
+            move_batch_norm(&vm, "bn1", 8, dev);
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
             let run = |fused: bool| {
                 pool.install(|| {
@@ -195,21 +188,7 @@ mod tests {
                     } else {
                         max_pool_3x3_s2_p1(&bn.forward_act(&conv.forward(&x).unwrap(), None, true).unwrap()).unwrap()
                     };
-                    // the same output weights in both runs
-                    let r: Vec<f32> = (0..y.elem_count()).map(|i| ((i * 7919) % 13) as f32 - 6.0).collect();
-                    let r = Tensor::from_vec(r, y.dims(), dev).unwrap();
-                    let grads = (&y * &r).unwrap().sum_all().unwrap().backward().unwrap();
-                    let data = vm.data().lock().unwrap();
-                    let mut got = vec![bits(&y)];
-                    let mut names: Vec<&String> = data.keys().collect();
-                    names.sort();
-                    for name in names {
-                        let v: &Var = &data[name];
-                        if let Some(g) = grads.get(v) {
-                            got.push(bits(g));
-                        }
-                    }
-                    got
+                    output_and_gradient_bits(&y, &[], &vm)
                 })
             };
             let (fused, plain) = (run(true), run(false));
