@@ -485,7 +485,7 @@ impl WindowedConvOp {
         let groups = map_tasks(slabs(&mut out.spare_capacity_mut()[..len], o * p, per_group), |(n0, slab)| {
             let ng = slab.len() / (o * p).max(1);
             // the bias of each entry's channel (its plane's)
-            let slab = init_slab(slab, |i| bias.map_or(0.0, |b| b[(i / p) % o]));
+            let slab = init_slab(slab, p, |plane_i| bias.map_or(0.0, |b| b[plane_i % o]));
             let (windows, cols) = Self::windows_and_cols(g.with_images(ng), &x[n0 * plane..(n0 + ng) * plane]);
             let total: usize = windows.iter().map(Window::area).sum();
             if total > 0 {
@@ -787,7 +787,7 @@ impl ConvOp {
         let sums = with_values(x, |xv| {
             with_values(grad, |gv| {
                 map_tasks(groups, |(g0, dx_group)| {
-                    let dx_group = init_slab(dx_group, |_| 0.0);
+                    let dx_group = init_slab(dx_group, plane, |_| 0.0);
                     let g_end = (g0 + group_images).min(g.n);
                     let mut db = vec![0f32; if with_bias { o } else { 0 }];
                     let mut dw_t = vec![0f32; kk * o];

@@ -89,19 +89,18 @@ impl CustomOp3 for ConvAffineOp {
         grad: &Tensor,
     ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let Im2ColGeom { n, oh, ow, .. } = self.conv.0;
-        let o = w.dim(0)?;
-        let ssv = with_values(ss, <[f32]>::to_vec)?;
         let conv_out = match self.kept.lock().ok().and_then(|mut k| k.take()) {
             Some(kept) => kept,
             // a second backward pass of one forward: the forward again
-            None => with_values(x, |xv| with_values(w, |wv| self.run(xv, wv, w.shape(), &ssv)))???.0,
+            None => {
+                let ssv = with_values(ss, <[f32]>::to_vec)?;
+                with_values(x, |xv| with_values(w, |wv| self.run(xv, wv, w.shape(), &ssv)))???.0
+            }
         };
-        let (g_conv, gss, _) =
-            with_values(grad, |g| AffineAct { relu: self.relu }.grads(&conv_out, &ssv, None, g, o, oh * ow))?;
-        let dev = x.device();
-        let g_conv = Tensor::from_vec(g_conv, (n, o, oh, ow), dev)?;
+        let conv_out = Tensor::from_vec(conv_out, (n, w.dim(0)?, oh, ow), x.device())?;
+        let (g_conv, gss, _) = AffineAct { relu: self.relu }.bwd_all(&conv_out, ss, None, grad)?;
         let (dx, dw, _) = self.conv.bwd_all(x, w, false, &g_conv)?;
-        Ok((dx, Some(dw), Some(Tensor::from_vec(gss, (2, o), dev)?)))
+        Ok((dx, Some(dw), Some(gss)))
     }
 }
 

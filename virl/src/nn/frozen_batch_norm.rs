@@ -6,7 +6,7 @@ use candle_core::{CpuStorage, CustomOp2, CustomOp3, DType, Layout, Module, Shape
 use candle_nn::{Init, VarBuilder};
 
 use crate::error::Result;
-use crate::nn::conv2d::with_values;
+use crate::nn::conv2d::{f32_slice, with_values};
 use crate::nn::parallel_tasks::{map_tasks, planes_per_task, slabs};
 
 /// BatchNorm2d as torch computes it in `eval()` mode:
@@ -98,12 +98,6 @@ pub(crate) struct AffineAct {
     pub(crate) relu: bool,
 }
 
-fn cpu_f32<'a>(storage: &'a CpuStorage, layout: &Layout, what: &str) -> candle_core::Result<&'a [f32]> {
-    let CpuStorage::F32(v) = storage else { candle_core::bail!("{what}: f32 only") };
-    let Some((a, b)) = layout.contiguous_offsets() else { candle_core::bail!("{what}: contiguous input only") };
-    Ok(&v[a..b])
-}
-
 impl AffineAct {
     pub(crate) fn fwd(
         &self,
@@ -153,7 +147,7 @@ impl AffineAct {
     }
 
     /// Gradients of `x`, `ss` and the residual (when there is one).
-    fn bwd_all(
+    pub(crate) fn bwd_all(
         &self,
         x: &Tensor,
         ss: &Tensor,
@@ -320,7 +314,7 @@ impl CustomOp2 for AffineAct {
         l2: &Layout,
     ) -> candle_core::Result<(CpuStorage, Shape)> {
         let name = CustomOp2::name(self);
-        self.fwd(cpu_f32(s1, l1, name)?, cpu_f32(s2, l2, name)?, None, l1.shape())
+        self.fwd(f32_slice(s1, l1, name)?, f32_slice(s2, l2, name)?, None, l1.shape())
     }
 
     fn bwd(
@@ -350,7 +344,7 @@ impl CustomOp3 for AffineAct {
         l3: &Layout,
     ) -> candle_core::Result<(CpuStorage, Shape)> {
         let name = CustomOp3::name(self);
-        self.fwd(cpu_f32(s1, l1, name)?, cpu_f32(s2, l2, name)?, Some(cpu_f32(s3, l3, name)?), l1.shape())
+        self.fwd(f32_slice(s1, l1, name)?, f32_slice(s2, l2, name)?, Some(f32_slice(s3, l3, name)?), l1.shape())
     }
 
     fn bwd(

@@ -48,11 +48,15 @@ pub(crate) fn slabs<T>(buf: &mut [T], unit: usize, per_task: usize) -> Vec<(usiz
     buf.chunks_mut((unit * per_task).max(1)).enumerate().map(|(i, s)| (i * per_task, s)).collect()
 }
 
-/// `slab` with entry `i` set to `value(i)`, as initialised floats: a task's first write to its
-/// slab of an output allocated without zeroing.
-pub(crate) fn init_slab(slab: &mut [MaybeUninit<f32>], mut value: impl FnMut(usize) -> f32) -> &mut [f32] {
-    for (i, d) in slab.iter_mut().enumerate() {
-        d.write(value(i));
+/// `slab` in runs of `run` entries (the last one shorter), run `k` set to `value(k)`, as
+/// initialised floats: a task's first write to its slab of an output allocated without zeroing
+/// (a plane's bias, or zeros).
+pub(crate) fn init_slab(slab: &mut [MaybeUninit<f32>], run: usize, mut value: impl FnMut(usize) -> f32) -> &mut [f32] {
+    for (k, part) in slab.chunks_mut(run.max(1)).enumerate() {
+        let v = value(k);
+        for d in part {
+            d.write(v);
+        }
     }
     // SAFETY: every entry of the slab was written just above.
     unsafe { std::slice::from_raw_parts_mut(slab.as_mut_ptr().cast::<f32>(), slab.len()) }

@@ -62,13 +62,15 @@ struct StemOp {
 type StemKept = (Vec<f32>, Vec<u32>);
 
 impl StemOp {
-    /// `(the convolution's output, the pooled output, the pool's argmax)` of the images `x`.
+    /// `(the convolution's output, the pooled output, the pool's argmax)` of the images `x`;
+    /// the argmax empty unless `with_argmax`.
     fn run(
         &self,
         x: &[f32],
         w: &[f32],
         w_shape: &Shape,
         ss: &[f32],
+        with_argmax: bool,
     ) -> candle_core::Result<(Vec<f32>, Vec<f32>, Vec<u32>)> {
         let Im2ColGeom { n, oh, ow, .. } = self.conv.0;
         let o = w_shape.dims4()?.0;
@@ -79,8 +81,8 @@ impl StemOp {
             candle_core::bail!("stem: the BatchNorm gave no f32 values");
         };
         let len = n * o * pool_out(oh) * pool_out(ow);
-        let (mut out, mut argmax) = (vec![0f32; len], vec![0u32; len]);
-        pool_argmax(&act, n * o, oh, ow, &mut out, Some(&mut argmax));
+        let (mut out, mut argmax) = (vec![0f32; len], vec![0u32; if with_argmax { len } else { 0 }]);
+        pool_argmax(&act, n * o, oh, ow, &mut out, with_argmax.then_some(&mut argmax[..]));
         Ok((conv_out, out, argmax))
     }
 }
@@ -103,7 +105,7 @@ impl CustomOp3 for StemOp {
         let (x, w, ss) = (f32_slice(s1, l1, name)?, f32_slice(s2, l2, name)?, f32_slice(s3, l3, name)?);
         let Im2ColGeom { n, oh, ow, .. } = self.conv.0;
         let o = l2.shape().dims4()?.0;
-        let (conv_out, out, argmax) = self.run(x, w, l2.shape(), ss)?;
+        let (conv_out, out, argmax) = self.run(x, w, l2.shape(), ss, self.kept.is_some())?;
         if let Some(kept) = &self.kept {
             *kept.lock().map_err(|_| candle_core::Error::Msg("stem: poisoned state".into()))? =
                 Some((conv_out, argmax));
@@ -121,24 +123,25 @@ impl CustomOp3 for StemOp {
     ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let Im2ColGeom { n, oh, ow, .. } = self.conv.0;
         let o = w.dim(0)?;
-        let ssv = with_values(ss, <[f32]>::to_vec)?;
         let kept = self.kept.as_ref().and_then(|k| k.lock().ok()?.take());
         let (conv_out, argmax) = match kept {
             Some(kept) => kept,
             // nothing kept (a forward pass without a training parameter): the forward again
             None => {
+                let ssv = with_values(ss, <[f32]>::to_vec)?;
                 let (conv_out, _, argmax) =
-                    with_values(x, |xv| with_values(w, |wv| self.run(xv, wv, w.shape(), &ssv)))???;
+                    with_values(x, |xv| with_values(w, |wv| self.run(xv, wv, w.shape(), &ssv, true)))???;
                 (conv_out, argmax)
             }
         };
         // the pool's, the BatchNorm's and ReLU's, then the convolution's backward passes
-        let g_act = with_values(grad, |g| pool_scatter(&argmax, g, n * o, oh, ow))?;
-        let (g_conv, gss, _) = AffineAct { relu: true }.grads(&conv_out, &ssv, None, &g_act, o, oh * ow);
         let dev = x.device();
-        let g_conv = Tensor::from_vec(g_conv, (n, o, oh, ow), dev)?;
+        let g_act = with_values(grad, |g| pool_scatter(&argmax, g, n * o, oh, ow))?;
+        let g_act = Tensor::from_vec(g_act, (n, o, oh, ow), dev)?;
+        let conv_out = Tensor::from_vec(conv_out, (n, o, oh, ow), dev)?;
+        let (g_conv, gss, _) = AffineAct { relu: true }.bwd_all(&conv_out, ss, None, &g_act)?;
         let (dw, _) = self.conv.bwd_all(x, w, &g_conv)?;
-        Ok((None, Some(dw), Some(Tensor::from_vec(gss, (2, o), dev)?)))
+        Ok((None, Some(dw), Some(gss)))
     }
 }
 
