@@ -14,8 +14,10 @@ cargo fmt --all --check
 echo "== rust: clippy"
 cargo clippy --workspace --all-targets --locked -- -D warnings
 
-echo "== rust: tests"
-cargo test --workspace --locked
+# The tests and the test wheel share the `ci` profile (Cargo.toml): one optimised build of the
+# dependencies for both.
+echo "== rust: tests (profile ci)"
+cargo test --workspace --locked --profile ci
 
 echo "== rust: docs"
 RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps --locked
@@ -29,7 +31,7 @@ echo "== python: lint and format (ruff)"
 "$VENV/bin/ruff" check bindings/python tests benchmarks examples
 "$VENV/bin/ruff" format --check bindings/python tests benchmarks examples
 
-build_wheel
+build_wheel ci
 
 echo "== python: stubs (stubtest) and types (mypy)"
 # Run from outside the repo so the installed wheel, not bindings/python, is what gets imported.
@@ -51,6 +53,6 @@ fi
 echo "== virl: full ResNet-18 against torchvision (fixture generated here, not committed)"
 FIXTURE="$(mktemp -d)/resnet18.safetensors"
 "$VENV/bin/python" virl/tests/fixtures/gen_resnet.py --full "$FIXTURE"
-# --workspace keeps the feature set of the test step above, so nothing is rebuilt.
-VIRL_RESNET18_FIXTURE="$FIXTURE" cargo test --workspace --locked --test resnet_parity -- --ignored
+# --workspace and --profile ci keep the build of the test step above, so nothing is rebuilt.
+VIRL_RESNET18_FIXTURE="$FIXTURE" cargo test --workspace --locked --profile ci --test resnet_parity -- --ignored
 rm -f "$FIXTURE"
