@@ -12,6 +12,8 @@ SAC with the env's dense or sparse reward or a learned one, configured as data.
 - :mod:`virl.rl.loop`: the training loop (:func:`train`), evaluation, checkpoints, ``results.json``;
 - :mod:`virl.rl.metrics`: CSV / TensorBoard rows, progress bar, the run's plot;
 - :mod:`virl.rl.random_policy`: the random-policy reference;
+- :mod:`virl.rl.watch`: a trained run's policy as a GIF, with the reward it learned from
+  (``python -m virl.rl.watch RUN``, or ``from virl.rl.watch import watch``);
 - ``python -m virl.rl``: the command line (:mod:`virl.rl.cli`).
 
 Importing this package does not import torch; :func:`train` does.
