@@ -36,6 +36,17 @@ tasks:
 GRID = ["--tasks", "extrapolation-2to3", "--methods", "xirl,graphirl-any", "--embodiments", "gripper"]
 
 
+def test_a_final_score_cell_says_the_spread_the_seed_count_and_the_share_of_the_env_reward() -> None:
+    from virl.bench.report import final_cell
+
+    # mean 0.2, population std 0.1, two seeds; 0.2 of the env reward's mean 0.8 is 25%
+    assert final_cell([0.1, 0.3], [0.7, 0.9], reference=False) == "0.20 ± 0.10, n=2 (25% of env)"
+    assert final_cell([0.5], [1.0], reference=False) == "0.50 (50% of env)"
+    assert final_cell([0.9, 1.0], [0.9, 1.0], reference=True) == "0.95 ± 0.05, n=2"
+    assert final_cell([0.3], [], reference=False) == "0.30"
+    assert final_cell([], [1.0], reference=False) == ""
+
+
 def test_expansion_shares_stages_and_marks_fixed_count_methods() -> None:
     grid = load_grid()
     plan = expand(

@@ -85,6 +85,17 @@ def _fmt(values: Sequence[float], digits: int = 2) -> str:
     return f"{m:.{digits}f}" if len(values) < 2 else f"{m:.{digits}f} ± {s:.{digits}f}"
 
 
+def final_cell(scores: Sequence[float], env_scores: Sequence[float], reference: bool) -> str:
+    """A summary table cell: the final eval scores' mean (± std and the seed count n when there
+    are several) and, for a learned reward, the mean as a share of the env reward's mean."""
+    if not scores:
+        return ""
+    cell = _fmt(scores) + (f", n={len(scores)}" if len(scores) > 1 else "")
+    if env_scores and not reference and statistics.fmean(env_scores) > 0:
+        cell += f" ({statistics.fmean(scores) / statistics.fmean(env_scores):.0%} of env)"
+    return cell
+
+
 def _panel_key(cell: dict[str, Any]) -> str:
     p = float(cell["missed_detection_p"])
     return cell["task"] if p == 0 else f"{cell['task']}-p{p:g}"
@@ -282,11 +293,7 @@ def write_report(root: str | os.PathLike[str]) -> Path:
             vals = []
             for e in pembs:
                 v = finals.get((panel, row, e), [])
-                env = finals.get((panel, "env", e), [])
-                frac = ""
-                if v and env and row not in REFERENCES and statistics.fmean(env) > 0:
-                    frac = f" ({statistics.fmean(v) / statistics.fmean(env):.0%} of env)"
-                vals.append(_fmt(v) + frac if v else "")
+                vals.append(final_cell(v, finals.get((panel, "env", e), []), row in REFERENCES))
             summary.append(f"| {row} | " + " | ".join(vals) + " |")
         summary.append("")
     summary += [
