@@ -8,10 +8,11 @@ Loads the run's checkpoint (``RUN/checkpoint.pt``: the actor as last saved, and 
 trained with), plays ``--episodes`` episodes side by side with the policy's mean action (as the
 run's evaluations do) and renders every step. By default the layouts are the run's evaluation
 layouts (seeds ``seed + eval.seed_offset + i``), so with ``--episodes`` equal to the run's
-``eval.episodes`` the final scores are those of the evaluation made when the checkpoint was
-written. Each frame is captioned with the step, the eval score (debris in the goal) and the
-reward the learner saw: the run's ``env.reward`` (the env's, the sparse one, or the learned one,
-before ``reward_scale`` and ``reward_loc``). Writes the GIF and a JSON with each episode's
+``eval.episodes`` the final scores are those of the run's evaluation at the checkpoint's step
+(a finished run evaluates and checkpoints at its last step). Each frame is captioned with the
+step, the eval score (debris in the goal) and the reward the learner saw: the run's
+``env.reward`` (the env's, the sparse one, or the learned one, before ``reward_scale`` and
+``reward_loc``). Writes the GIF and a JSON with each episode's
 per-step reward and eval score, both atomically.
 """
 
@@ -101,27 +102,30 @@ def watch(
         int(env_cfg["frame_stack"]),
         sort=bool(env_cfg.get("sort_debris", False)),
     )
-    model, actor = make_sac_agent(cfg, env)
-    loss_module, _ = make_loss_module(cfg, model)
-    loss_module.load_state_dict(ckpt["loss_module"])  # the actor's parameters are the loss module's
-    native = env.base_env._env.unwrapped
-    steps = int(native.max_episode_steps)
+    try:
+        model, actor = make_sac_agent(cfg, env)
+        loss_module, _ = make_loss_module(cfg, model)
+        loss_module.load_state_dict(ckpt["loss_module"])  # the actor's parameters are the loss module's
+        native = env.base_env._env.unwrapped
+        steps = int(native.max_episode_steps)
 
-    frames: list[tuple[np.ndarray, ...]] = []
-    env.set_seed(layout_seed)
-    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
-        td = env.reset()
-        frames.append(native.render())
-        # TorchRL calls the callback after every step but the last
-        td = env.rollout(
-            steps,
-            actor,
-            auto_reset=False,
-            tensordict=td,
-            break_when_any_done=False,
-            callback=lambda _env, _td: frames.append(native.render()),
-        )
-        frames.append(native.render())
+        frames: list[tuple[np.ndarray, ...]] = []
+        env.set_seed(layout_seed)
+        with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+            td = env.reset()
+            frames.append(native.render())
+            # TorchRL calls the callback after every step but the last
+            td = env.rollout(
+                steps,
+                actor,
+                auto_reset=False,
+                tensordict=td,
+                break_when_any_done=False,
+                callback=lambda _env, _td: frames.append(native.render()),
+            )
+            frames.append(native.render())
+    finally:
+        env.close()
     reward = td["next", "reward"].reshape(episodes, -1).numpy()
     score = td["next", "eval_score"].reshape(episodes, -1).numpy()
     score0 = td["eval_score"][:, :1].reshape(episodes, 1).numpy()
@@ -157,7 +161,6 @@ def watch(
         ],
     }
     write_text_atomic(gif.with_suffix(".json"), json.dumps(result, indent=1) + "\n")
-    env.close()
     return result
 
 
