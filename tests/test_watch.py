@@ -5,6 +5,7 @@ must name what is wrong with its input."""
 from __future__ import annotations
 
 import csv
+import importlib.util
 import json
 import subprocess
 import sys
@@ -72,6 +73,8 @@ def test_watch_replays_the_runs_last_evaluation_and_writes_the_gif(run: Path, tm
     steps = len(res["episodes"][0]["reward"])
     assert steps > 0 and all(len(e["eval_score"]) == steps for e in res["episodes"])
     assert json.loads((tmp_path / "p.json").read_text()) == res
+    if importlib.util.find_spec("matplotlib") is not None:
+        assert (tmp_path / "p.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with PIL.open(tmp_path / "p.gif") as gif:
         # frames 0 (the reset), 5, 10, ..., up to `steps`; episodes side by side, caption under
         assert gif.n_frames == steps // 5 + 1

@@ -12,8 +12,8 @@ layouts (seeds ``seed + eval.seed_offset + i``), so with ``--episodes`` equal to
 (a finished run evaluates and checkpoints at its last step). Each frame is captioned with the
 step, the eval score (debris in the goal) and the reward the learner saw: the run's
 ``env.reward`` (the env's, the sparse one, or the learned one, before ``reward_scale`` and
-``reward_loc``). Writes the GIF and a JSON with each episode's
-per-step reward and eval score, both atomically.
+``reward_loc``). Writes the GIF, a JSON with each episode's per-step reward and eval score,
+and (with matplotlib) a PNG of both against the step, all atomically.
 """
 
 from __future__ import annotations
@@ -160,8 +160,39 @@ def watch(
             for e in range(episodes)
         ],
     }
+    title = f"{result['embodiment']}, {result['reward']} reward, {result['env_steps_trained']} env steps"
+    if _save_plot(gif.with_suffix(".png"), reward, score, title):
+        result["plot"] = str(gif.with_suffix(".png"))
     write_text_atomic(gif.with_suffix(".json"), json.dumps(result, indent=1) + "\n")
     return result
+
+
+def _save_plot(path: Path, reward: np.ndarray, score: np.ndarray, title: str) -> bool:
+    """Per episode, the learner's reward (top) and the eval score (bottom) against the step;
+    False without matplotlib."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return False
+    steps = np.arange(1, reward.shape[1] + 1)
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(6, 4.5), sharex=True)
+    for e in range(reward.shape[0]):
+        top.plot(steps, reward[e], lw=1.2, label=f"episode {e}")
+        bottom.step(steps, score[e], where="post", lw=1.2)
+    top.set(ylabel="learner's reward", title=title)
+    bottom.set(xlabel="step", ylabel="eval score", ylim=(-0.05, 1.05))
+    for ax in (top, bottom):
+        ax.grid(alpha=0.3)
+    if reward.shape[0] <= 8:
+        top.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    return True
 
 
 def _write_gif(path: Path, images: list[np.ndarray], fps: float) -> None:
