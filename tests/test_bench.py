@@ -47,6 +47,19 @@ def test_a_final_score_cell_says_the_spread_the_seed_count_and_the_share_of_the_
     assert final_cell([], [1.0], reference=False) == ""
 
 
+def test_a_quality_cell_tells_not_applicable_left_out_and_not_run_apart() -> None:
+    from virl.bench.report import quality_cell
+
+    rows = [
+        {"applicable": True, "spearman_reward_time": 0.8, "partial_progress_tau": 0.5},
+        {"applicable": True, "spearman_reward_time": 0.6, "partial_progress_tau": 0.7},
+    ]
+    assert quality_cell(rows, in_task=True) == "0.70 ± 0.10 / 0.60 ± 0.10"
+    assert quality_cell([{**rows[0], "applicable": False}], in_task=True) == "n/a"
+    assert quality_cell([], in_task=True) == ""
+    assert quality_cell([], in_task=False) == "—"
+
+
 def test_expansion_shares_stages_and_marks_fixed_count_methods() -> None:
     grid = load_grid()
     plan = expand(

@@ -85,6 +85,19 @@ def _fmt(values: Sequence[float], digits: int = 2) -> str:
     return f"{m:.{digits}f}" if len(values) < 2 else f"{m:.{digits}f} ± {s:.{digits}f}"
 
 
+def quality_cell(rows: Sequence[dict[str, Any]], in_task: bool) -> str:
+    """A reward-quality table cell: Spearman / partial-progress tau (mean ± std over the seeds'
+    rows); n/a where the method cannot take the task's object count, — where the task leaves the
+    embodiment out (``in_task`` false), empty where nothing has run yet."""
+    if not rows:
+        return "" if in_task else "—"
+    if not all(r["applicable"] for r in rows):
+        return "n/a"
+    sp = _fmt([r["spearman_reward_time"] for r in rows])
+    pp = _fmt([r["partial_progress_tau"] for r in rows])
+    return f"{sp} / {pp}"
+
+
 def final_cell(scores: Sequence[float], env_scores: Sequence[float], reference: bool) -> str:
     """A summary table cell: the final eval scores' mean (± std and the seed count n when there
     are several) and, for a learned reward, the mean as a share of the env reward's mean."""
@@ -232,27 +245,22 @@ def write_report(root: str | os.PathLike[str]) -> Path:
     methods = sorted({k[1] for k in q_by})
     embs = sorted({k[2] for k in q_by})
 
-    def quality_cell(rows: list[dict[str, Any]]) -> str:
-        if not rows:
-            return ""
-        if not all(r["applicable"] for r in rows):
-            return "n/a"
-        sp = _fmt([r["spearman_reward_time"] for r in rows])
-        pp = _fmt([r["partial_progress_tau"] for r in rows])
-        return f"{sp} / {pp}"
+    in_grid = {(_panel_key(c), c["embodiment"]) for c in cells}
 
     lines = [
         "# Reward quality on the held-out embodiment",
         "",
         "Each cell: Spearman(reward, time) on the held-out embodiment's videos / Kendall's tau of the",
         "partial-progress test (the expert stopped after k debris), mean ± std over seeds; n/a: the",
-        "method cannot take the task's object count.",
+        "method cannot take the task's object count; —: the task leaves that embodiment out; empty:",
+        "not run yet.",
         "",
     ]
     for panel in panels:
         lines += [f"## {panel}", "", "| method | " + " | ".join(embs) + " |", "|---" * (len(embs) + 1) + "|"]
         for m in methods:
-            lines.append(f"| {m} | " + " | ".join(quality_cell(q_by[(panel, m, e)]) for e in embs) + " |")
+            method_cells = [quality_cell(q_by[(panel, m, e)], (panel, e) in in_grid) for e in embs]
+            lines.append(f"| {m} | " + " | ".join(method_cells) + " |")
         lines.append("")
     write_text_atomic(out / "reward_quality.md", "\n".join(lines))
 
