@@ -373,6 +373,16 @@ pub(crate) fn with_values<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> candle_
     Ok(f(f32_slice(cpu, layout, "virl op")?))
 }
 
+/// [`with_values`] of three tensors at once: a fused op's arguments in its backward pass.
+pub(crate) fn with_values3<R>(
+    a: &Tensor,
+    b: &Tensor,
+    c: &Tensor,
+    f: impl FnOnce(&[f32], &[f32], &[f32]) -> R,
+) -> candle_core::Result<R> {
+    with_values(a, |av| with_values(b, |bv| with_values(c, |cv| f(av, bv, cv))))??
+}
+
 /// The whole convolution on the CPU (f32) as one op with arguments `(x, weight[, bias])`:
 /// im2col, one matrix product `W (o, k*k*c) @ cols`, written straight into `(n, o, oh, ow)`
 /// with the bias. Its backward recomputes the columns from `x` and writes

@@ -12,7 +12,7 @@ use std::sync::Mutex;
 
 use candle_core::{CpuStorage, CustomOp3, DType, Layout, Module, Shape, Tensor};
 
-use crate::nn::conv2d::{f32_slice, with_values, ConvOp, Im2ColGeom};
+use crate::nn::conv2d::{f32_slice, with_values3, ConvOp, Im2ColGeom};
 use crate::nn::frozen_batch_norm::AffineAct;
 use crate::nn::{Conv2d, FrozenBatchNorm2d};
 
@@ -92,10 +92,7 @@ impl CustomOp3 for ConvAffineOp {
         let conv_out = match self.kept.lock().ok().and_then(|mut k| k.take()) {
             Some(kept) => kept,
             // a second backward pass of one forward: the forward again
-            None => {
-                let ssv = with_values(ss, <[f32]>::to_vec)?;
-                with_values(x, |xv| with_values(w, |wv| self.run(xv, wv, w.shape(), &ssv)))???.0
-            }
+            None => with_values3(x, w, ss, |xv, wv, ssv| self.run(xv, wv, w.shape(), ssv))??.0,
         };
         let conv_out = Tensor::from_vec(conv_out, (n, w.dim(0)?, oh, ow), x.device())?;
         let (g_conv, gss, _) = AffineAct { relu: self.relu }.bwd_all(&conv_out, ss, None, grad)?;
@@ -139,6 +136,14 @@ mod tests {
                 })
             };
             let (fused, plain) = (run(true), run(false));
+            // a second backward pass of the same forward recomputes what the first one took
+            let y = conv_bn_act(&conv, &bn, x.as_tensor(), relu).unwrap();
+            let loss = y.sqr().unwrap().sum_all().unwrap();
+            let (g1, g2) = (loss.backward().unwrap(), loss.backward().unwrap());
+            let bits = |g: &candle_core::backprop::GradStore| {
+                g.get(x.as_tensor()).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap()
+            };
+            assert_eq!(bits(&g1), bits(&g2), "the recomputed backward pass");
             assert!(fused.len() >= 5, "the input, the kernel and the BatchNorm's weight and bias get gradients");
             assert!(fused == plain, "{n}x{c}x{h} k{k} s{s}, relu {relu}, {threads} threads");
         }

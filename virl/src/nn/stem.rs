@@ -17,7 +17,7 @@ use std::sync::Mutex;
 
 use candle_core::{CpuStorage, CustomOp3, DType, Layout, Module, Shape, Tensor};
 
-use crate::nn::conv2d::{f32_slice, with_values, Im2ColGeom, WindowedConvOp};
+use crate::nn::conv2d::{f32_slice, with_values, with_values3, Im2ColGeom, WindowedConvOp};
 use crate::nn::frozen_batch_norm::AffineAct;
 use crate::nn::resnet::{max_pool_3x3_s2_p1, pool_argmax, pool_out, pool_scatter};
 use crate::nn::{Conv2d, FrozenBatchNorm2d};
@@ -128,9 +128,8 @@ impl CustomOp3 for StemOp {
             Some(kept) => kept,
             // nothing kept (a forward pass without a training parameter): the forward again
             None => {
-                let ssv = with_values(ss, <[f32]>::to_vec)?;
                 let (conv_out, _, argmax) =
-                    with_values(x, |xv| with_values(w, |wv| self.run(xv, wv, w.shape(), &ssv, true)))???;
+                    with_values3(x, w, ss, |xv, wv, ssv| self.run(xv, wv, w.shape(), ssv, true))??;
                 (conv_out, argmax)
             }
         };
