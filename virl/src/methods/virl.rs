@@ -18,6 +18,10 @@
 //! weight made the held-out reward follow the robot's position more, `virl/encoders/README.md`).
 //! `small` keeps torchvision's ResNet layout with narrow widths so that pretraining fits a
 //! 2-core CPU; `tiny` is for tests.
+//!
+//! Every preset makes the agent a node, as the paper does. `agent_node: false` (ours; `virl
+//! pretrain --no-agent-node`) leaves it out of the graph: the nodes are the debris and the goal,
+//! so the embedding cannot follow the robot, as the environment's own dense reward does not.
 
 use std::sync::{Arc, Mutex};
 
@@ -25,6 +29,7 @@ use candle_core::{Device, Tensor};
 use candle_nn::VarBuilder;
 use serde::{Deserialize, Serialize};
 
+use crate::data::{ObjectBox, ObjectClass};
 use crate::error::{Result, VirlError};
 use crate::featurize::{FrameGraph, GraphBatch, MissedDetections};
 use crate::methods::{Encoded, FrameRef, MethodConfig, Model, NodeFeatureCache, Preset, VirlEncoder};
@@ -45,6 +50,19 @@ pub struct VirlConfig {
     pub decoder: ObjectDecoderConfig,
     /// TCC + `lambda_1` reconstruction on uniformly sampled frames.
     pub objective: ObjectiveConfig,
+    /// Whether the agent is a node of the graph (the paper, and every preset: yes). Without it the
+    /// graph is the debris and the goal only, so the embedding, and the reward, cannot follow the
+    /// robot (`virl/encoders/README.md`, "What the reward follows"). Absent in a file: yes.
+    #[serde(default = "yes", skip_serializing_if = "is_true")]
+    pub agent_node: bool,
+}
+
+fn yes() -> bool {
+    true
+}
+
+fn is_true(b: &bool) -> bool {
+    *b
 }
 
 fn tcc_objective(frames_per_video: usize) -> ObjectiveConfig {
@@ -73,6 +91,7 @@ impl VirlConfig {
                 },
                 decoder: ObjectDecoderConfig { target_size_px: 28, channels: vec![128, 64] },
                 objective: tcc_objective(40),
+                agent_node: true,
             },
             Preset::Small => Self {
                 image_size_px: 64,
@@ -88,6 +107,7 @@ impl VirlConfig {
                 },
                 decoder: ObjectDecoderConfig { target_size_px: 16, channels: vec![32, 16] },
                 objective: tcc_objective(8),
+                agent_node: true,
             },
             Preset::Tiny => Self {
                 image_size_px: 32,
@@ -103,6 +123,7 @@ impl VirlConfig {
                 },
                 decoder: ObjectDecoderConfig { target_size_px: 8, channels: vec![8] },
                 objective: tcc_objective(4),
+                agent_node: true,
             },
         }
     }
@@ -216,9 +237,26 @@ impl VirlModel {
         &self.encoder
     }
 
+    /// The graphs of frames: one node per box, the agent's left out when the config says so
+    /// (before the missed-detection draws, so those are one per node).
     fn frame_graphs(&self, frames: &[FrameRef<'_>], missed: &mut MissedDetections) -> Result<Vec<FrameGraph>> {
         let s = self.image_size_px;
-        frames.iter().map(|f| FrameGraph::new(f.rgb_hw3, s, s, f.boxes, &missed.draw(f.boxes.len()))).collect()
+        let agent_node = matches!(&self.config, MethodConfig::Virl(c) if c.agent_node);
+        frames
+            .iter()
+            .map(|f| {
+                if agent_node {
+                    return FrameGraph::new(f.rgb_hw3, s, s, f.boxes, &missed.draw(f.boxes.len()));
+                }
+                let nodes: Vec<ObjectBox> = f.boxes.iter().filter(|b| b.class != ObjectClass::Agent).copied().collect();
+                if nodes.is_empty() {
+                    return Err(VirlError::input(
+                        "a frame has no object but the agent, and this VIRL model has no agent node",
+                    ));
+                }
+                FrameGraph::new(f.rgb_hw3, s, s, &nodes, &missed.draw(nodes.len()))
+            })
+            .collect()
     }
 
     fn graphs(&self, frames: &[FrameRef<'_>], missed: &mut MissedDetections) -> Result<GraphBatch> {
