@@ -1,6 +1,7 @@
 """reward="learned": an encoder of every method, pretrained from Python with the same Rust code as
 ``virl pretrain`` (``virl.jobs``), scores the env's frames as its RewardModel does by hand;
-reward="virl" refuses a baseline's folder; eval_reward and rollout run from the wheel."""
+reward="virl" refuses a baseline's folder (and takes either VIRL graph); eval_reward and rollout
+run from the wheel."""
 
 from __future__ import annotations
 
@@ -60,7 +61,9 @@ def test_every_method_trains_from_python_and_gives_the_env_its_reward(
         boxes.append(info["object_boxes"])
     np.testing.assert_allclose(got, model.rewards(np.stack(frames), boxes), rtol=1e-5, atol=1e-6)
 
-    if method != "virl":
+    if method.startswith("virl"):  # either VIRL graph is a VIRL reward
+        gym.make("VIRL-SweepToGoal-1debris", reward="virl", encoder=str(out)).close()
+    else:
         with pytest.raises(virl.EncoderError, match=f"{method} encoder, not virl"):
             gym.make("VIRL-SweepToGoal-1debris", reward="virl", encoder=str(out))
 

@@ -10,7 +10,7 @@ import json
 import sys
 from pathlib import Path
 
-METHODS = ["virl", "xirl", "tcn", "lifs", "graphirl", "graphirl-any"]
+METHODS = ["virl", "virl-no-agent", "xirl", "tcn", "lifs", "graphirl", "graphirl-any"]
 HEADER = (
     "| held out | demos | method | train s | Spearman(reward, time) | last > first | alignment tau "
     "| partial-progress tau | mean reward at k = 0 / 1 / 2 / 3 | corr. env reward (random) |\n"

@@ -26,3 +26,4 @@ run() {
 run virl & run xirl & wait
 run tcn & run lifs & wait
 run graphirl & run graphirl-any & wait
+run virl-no-agent

@@ -1,7 +1,8 @@
 //! `VirlConfig::agent_node = false`: the graph is the debris and the goal, so a frame embeds as
 //! the same weights embed that frame with the agent's box removed by hand, wherever the robot is;
 //! with the agent node (the default) the robot moves the embedding. Files without the field read
-//! as the paper's graph, and files of the paper's graph are written as before.
+//! as the paper's graph, and files of the paper's graph are written as before. The method name
+//! `virl-no-agent` is that graph.
 
 use candle_core::{DType, Device};
 use candle_nn::VarBuilder;
@@ -100,16 +101,19 @@ fn files_without_the_field_are_the_papers_graph() {
 }
 
 #[test]
-fn pretrain_spec_sets_the_agent_node_of_virl_only() {
-    let mut spec = PretrainSpec::new("data", "out", MethodName::Virl, Preset::Tiny);
-    let (cfg, _) = spec.resolve().unwrap();
-    assert!(matches!(cfg, MethodConfig::Virl(ref c) if c.agent_node));
-    spec.agent_node = Some(false);
-    let (cfg, _) = spec.resolve().unwrap();
-    assert!(matches!(cfg, MethodConfig::Virl(ref c) if !c.agent_node));
+fn the_method_name_is_the_graph() {
+    let MethodConfig::Virl(cfg) = MethodConfig::preset(MethodName::VirlNoAgent, Preset::Small) else { unreachable!() };
+    assert!(!cfg.agent_node);
+    assert_eq!(MethodConfig::Virl(cfg.clone()), MethodConfig::preset(MethodName::VirlNoAgent, Preset::Small));
+    assert_eq!(MethodConfig::Virl(VirlConfig { agent_node: true, ..cfg }).name(), MethodName::Virl);
+    assert_eq!("virl-no-agent".parse::<MethodName>().unwrap(), MethodName::VirlNoAgent);
 
-    let mut xirl = PretrainSpec::new("data", "out", MethodName::Xirl, Preset::Tiny);
-    xirl.agent_node = Some(false);
-    let err = xirl.resolve().unwrap_err();
-    assert!(err.to_string().contains("agent_node") && err.to_string().contains("xirl"), "{err}");
+    // a pretraining of virl-no-agent resolves to the agent-free graph; a config of the other
+    // graph is refused, as any config of another method
+    let spec = PretrainSpec::new("data", "out", MethodName::VirlNoAgent, Preset::Tiny);
+    let (resolved, _) = spec.resolve().unwrap();
+    assert_eq!(resolved.name(), MethodName::VirlNoAgent);
+    let wrong = PretrainSpec { config: Some(MethodConfig::preset(MethodName::Virl, Preset::Tiny)), ..spec };
+    let err = wrong.resolve().unwrap_err();
+    assert!(err.to_string().contains("virl-no-agent"), "{err}");
 }

@@ -174,6 +174,18 @@ fn the_encoder_folder_loads_back_and_scores_starts_near_minus_one() {
     // encoder errors naming both methods
     let err = RewardModel::open_method(out.path().to_str().unwrap(), MethodName::Xirl).unwrap_err();
     assert!(matches!(&err, VirlError::Encoder(m) if m.contains("virl encoder, not xirl")), "{err}");
+    // the VIRL reward takes either graph; the agent-free one asks for its own
+    let no_agent = tempfile::tempdir().unwrap();
+    let (ncfg, ns) = tiny(MethodName::VirlNoAgent, 1);
+    Pretrainer::start(no_agent.path(), &ncfg, &ns, 1, "d", None)
+        .unwrap()
+        .run(&train, &[], &opts(), &mut |_| {})
+        .unwrap();
+    let folder = no_agent.path().to_str().unwrap();
+    assert_eq!(RewardModel::open_method(folder, MethodName::Virl).unwrap().method(), MethodName::VirlNoAgent);
+    let err = RewardModel::open_method(out.path().to_str().unwrap(), MethodName::VirlNoAgent).unwrap_err();
+    assert!(matches!(&err, VirlError::Encoder(m) if m.contains("virl encoder, not virl-no-agent")), "{err}");
+    assert!(RewardModel::open_method(folder, MethodName::Xirl).is_err());
     let other = tempfile::tempdir().unwrap();
     let (xcfg, xs) = tiny(MethodName::Xirl, 1);
     Pretrainer::start(other.path(), &xcfg, &xs, 1, "d", None).unwrap().run(&train, &[], &opts(), &mut |_| {}).unwrap();

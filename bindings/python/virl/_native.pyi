@@ -64,7 +64,8 @@ def rollout(spec_json: str) -> str: ...
 @final
 class RewardModel:
     """A learned reward: an encoder folder of any method or ``builtin:NAME``, shared by the envs
-    it is attached to. ``method`` (``"virl"``, ``"xirl"``, ...) refuses a folder of another method.
+    it is attached to. ``method`` (``"virl"``, ``"xirl"``, ...) refuses a folder of another method
+    (``"virl"`` takes either VIRL graph, ``virl`` or ``virl-no-agent``).
     ``boxes`` are dicts as ``Env.object_boxes()`` returns. ``device``: candle's device for the
     model (``"cpu"``, ``"cuda"``, ``"cuda:1"``, ``"metal"``; a GPU needs virl built with it)."""
 

@@ -46,7 +46,7 @@ CONFIG_FIELDS = (
 #: ``reward=`` values beside the native reward kinds (``dense``, ``sparse``): ``"env"`` is the
 #: environment's own (dense) reward; ``"learned"`` the learned reward of an encoder folder of any
 #: method (VIRL, XIRL, TCN, LIFS, GraphIRL); ``"virl"`` the same, refusing an encoder of another
-#: method.
+#: method than VIRL (either graph: ``virl`` or ``virl-no-agent``).
 LEARNED_REWARDS = {"virl": "virl", "learned": None}
 ENV_REWARD = "env"
 
@@ -98,7 +98,8 @@ class SweepToGoalEnv(gym.Env[ObsType, np.ndarray], EzPickle):
         reward: ``"env"`` (default: the environment's dense reward), ``"dense"``, ``"sparse"``,
             ``"learned"``: the learned reward of the frame after each step, computed in Rust by an
             encoder of any method with the simulator's boxes (the environment's reward is then in
-            ``info["env_reward"]``), or ``"virl"``: the same, for a VIRL encoder only.
+            ``info["env_reward"]``), or ``"virl"``: the same, for a VIRL encoder only (``virl`` or
+            ``virl-no-agent``).
         encoder: with a learned reward, an encoder folder (``virl pretrain --out``, any
             ``--method``) or ``"builtin:NAME"``; default ``"builtin:<embodiment>"``, the built-in
             VIRL encoder that never saw this embodiment (cross-embodiment, as in the paper).

@@ -3,13 +3,15 @@
 //! | method | sees | encoder | objective (sampler) |
 //! |---|---|---|---|
 //! | `virl` | one masked frame per object, centre distances | shared ResNet + graph transformer, mean pool | TCC + reconstruction (uniform) |
+//! | `virl-no-agent` | the same without the agent's node (ours, not in the paper) | the same | the same |
 //! | `xirl` | the whole frame | ResNet + linear head | TCC (uniform) |
 //! | `tcn` | the whole frame | ResNet + linear head | TCN's time-contrastive loss (window) |
 //! | `lifs` | the whole frame | ResNet + linear head, U-Net decoder on its stages | same-time loss + reconstruction (strided) |
 //! | `graphirl` | the boxes of agent and debris, fixed count | interaction network, mean pool | TCC (uniform) |
 //! | `graphirl-any` | the same, any count (not in the reference) | the same | TCC (uniform) |
 //!
-//! GraphIRL's two names are one config: `node_count` fixed (`graphirl`) or absent (`graphirl-any`).
+//! GraphIRL's two names are one config: `node_count` fixed (`graphirl`) or absent (`graphirl-any`);
+//! so are VIRL's: `agent_node` true (`virl`) or false (`virl-no-agent`).
 //! A config serialises as `{"method": "virl", "config": {...}}`; presets are
 //! [`MethodConfig::preset`] (`paper`: the reference sizes, `small`: a 2-core CPU, `tiny`: tests).
 //!
@@ -41,6 +43,9 @@ use crate::objectives::{AlignmentLoss, ClipSampler, LifsConfig, ObjectiveConfig,
 pub enum MethodName {
     /// Visual-graph IRL (this crate's method).
     Virl,
+    /// VIRL whose graph is the debris and the goal only (the agent is no node): a reward that
+    /// cannot follow the robot.
+    VirlNoAgent,
     /// XIRL: TCC on whole frames.
     Xirl,
     /// Time-contrastive networks (single view).
@@ -55,12 +60,14 @@ pub enum MethodName {
 
 impl MethodName {
     /// Every method, in table order.
-    pub const ALL: [MethodName; 6] = [Self::Virl, Self::Xirl, Self::Tcn, Self::Lifs, Self::Graphirl, Self::GraphirlAny];
+    pub const ALL: [MethodName; 7] =
+        [Self::Virl, Self::VirlNoAgent, Self::Xirl, Self::Tcn, Self::Lifs, Self::Graphirl, Self::GraphirlAny];
 
     /// The lower-case name (`virl`, `xirl`, ...).
     pub fn as_str(self) -> &'static str {
         match self {
             Self::Virl => "virl",
+            Self::VirlNoAgent => "virl-no-agent",
             Self::Xirl => "xirl",
             Self::Tcn => "tcn",
             Self::Lifs => "lifs",
@@ -127,7 +134,7 @@ impl std::str::FromStr for Preset {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "method", content = "config", rename_all = "snake_case")]
 pub enum MethodConfig {
-    /// VIRL.
+    /// VIRL (method `virl` with the agent's node, `virl-no-agent` without).
     Virl(VirlConfig),
     /// XIRL.
     Xirl(FrameMethodConfig),
@@ -157,6 +164,7 @@ impl MethodConfig {
     pub fn preset(method: MethodName, preset: Preset) -> Self {
         match method {
             MethodName::Virl => Self::Virl(VirlConfig::preset(preset)),
+            MethodName::VirlNoAgent => Self::Virl(VirlConfig { agent_node: false, ..VirlConfig::preset(preset) }),
             MethodName::Xirl => {
                 let (image_size_px, resnet) = FrameMethodConfig::preset_network(preset);
                 let tcc = AlignmentLoss::Tcc(TccConfig::default());
@@ -199,7 +207,8 @@ impl MethodConfig {
     /// The method's name.
     pub fn name(&self) -> MethodName {
         match self {
-            Self::Virl(_) => MethodName::Virl,
+            Self::Virl(c) if c.agent_node => MethodName::Virl,
+            Self::Virl(_) => MethodName::VirlNoAgent,
             Self::Xirl(_) => MethodName::Xirl,
             Self::Tcn(_) => MethodName::Tcn,
             Self::Lifs(_) => MethodName::Lifs,

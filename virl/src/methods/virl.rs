@@ -19,9 +19,10 @@
 //! `small` keeps torchvision's ResNet layout with narrow widths so that pretraining fits a
 //! 2-core CPU; `tiny` is for tests.
 //!
-//! Every preset makes the agent a node, as the paper does. `agent_node: false` (ours; `virl
-//! pretrain --no-agent-node`) leaves it out of the graph: the nodes are the debris and the goal,
-//! so the embedding cannot follow the robot, as the environment's own dense reward does not.
+//! Every preset makes the agent a node, as the paper does. `agent_node: false` (ours; the method
+//! `virl-no-agent`, `virl pretrain --method virl-no-agent`) leaves it out of the graph: the nodes
+//! are the debris and the goal, so the embedding cannot follow the robot, as the environment's
+//! own dense reward does not.
 
 use std::sync::{Arc, Mutex};
 

@@ -42,10 +42,6 @@ pub struct PretrainSpec {
     /// Optimiser steps (none: the preset's).
     #[serde(default)]
     pub steps: Option<usize>,
-    /// VIRL only: whether the agent is a node of the graph (none: the model's, yes in every
-    /// preset; [`crate::VirlConfig::agent_node`]).
-    #[serde(default)]
-    pub agent_node: Option<bool>,
     /// Missed-detection probability during training (none: the preset's, 0).
     #[serde(default)]
     pub missed_detection_p: Option<f64>,
@@ -98,7 +94,6 @@ impl PretrainSpec {
             holdout: None,
             debris: Vec::new(),
             steps: None,
-            agent_node: None,
             missed_detection_p: None,
             seed: 0,
             eval_every: hundred(),
@@ -122,19 +117,6 @@ impl PretrainSpec {
             }
             Some(c) => c.clone(),
             None => MethodConfig::preset(self.method, self.preset),
-        };
-        let config = match (config, self.agent_node) {
-            (MethodConfig::Virl(mut c), Some(agent_node)) => {
-                c.agent_node = agent_node;
-                MethodConfig::Virl(c)
-            }
-            (_, Some(_)) => {
-                return Err(VirlError::config(format!(
-                    "agent_node is a setting of VIRL's graph; method {} has none",
-                    self.method
-                )))
-            }
-            (c, None) => c,
         };
         config.validate()?;
         let mut schedule = TrainSchedule::preset(self.method, self.preset);

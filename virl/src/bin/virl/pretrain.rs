@@ -33,10 +33,6 @@ pub struct PretrainArgs {
     /// Optimiser steps (default: the preset's).
     #[arg(long)]
     steps: Option<usize>,
-    /// VIRL: leave the agent out of the graph (nodes: the debris and the goal), so the reward
-    /// cannot follow the robot.
-    #[arg(long)]
-    no_agent_node: bool,
     /// Missed-detection probability per object while training (default: 0).
     #[arg(long)]
     missed_detection_p: Option<f64>,
@@ -80,7 +76,6 @@ pub fn run(args: &PretrainArgs) -> Result<String> {
         holdout: args.holdout.clone(),
         debris: args.debris.clone(),
         steps: args.steps,
-        agent_node: args.no_agent_node.then_some(false),
         missed_detection_p: args.missed_detection_p,
         seed: args.seed,
         eval_every: args.eval_every,

@@ -52,7 +52,7 @@ tasks:
     embodiments: [gripper, short_stick, medium_stick, long_stick]
     missed_detection_p: [0.1, 0.3, 0.5]
 
-methods: [virl, xirl, tcn, lifs, graphirl, graphirl-any]
+methods: [virl, virl-no-agent, xirl, tcn, lifs, graphirl, graphirl-any]
 
 # A budget may also set `device` (default cpu: SAC's torch device and, otherwise, the Rust
 # jobs' candle device: cuda, cuda:1, metal) and `gpus` (the GPU fraction each stage asks Ray for).
