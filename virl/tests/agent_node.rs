@@ -80,7 +80,7 @@ fn without_the_agent_node_the_robot_does_not_move_the_embedding() {
     assert!(max_abs_diff(&encoded, &want) <= 1e-5, "encode must leave the agent out too");
 
     // a frame of the agent alone has no graph left: a clear error, not a panic
-    let alone = vec![(scenes[0].0.clone(), vec![scenes[0].1[0]])];
+    let alone = [(scenes[0].0.clone(), vec![scenes[0].1[0]])];
     let refs: Vec<FrameRef> = alone.iter().map(|(f, b)| FrameRef { rgb_hw3: f, boxes: b }).collect();
     let err = model_without.embed(&refs, &mut MissedDetections::none()).unwrap_err();
     assert!(matches!(err, VirlError::InvalidInput(_)) && err.to_string().contains("agent"), "{err}");
