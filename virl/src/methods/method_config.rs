@@ -75,6 +75,12 @@ impl MethodName {
             Self::GraphirlAny => "graphirl-any",
         }
     }
+
+    /// Whether an encoder of this method serves where `asked` is required: its own name, and
+    /// either VIRL graph where `virl` is asked (`reward="virl"`).
+    pub fn serves_as(self, asked: MethodName) -> bool {
+        self == asked || (asked == Self::Virl && self == Self::VirlNoAgent)
+    }
 }
 
 impl std::fmt::Display for MethodName {

@@ -24,6 +24,7 @@
 //! are the debris and the goal, so the embedding cannot follow the robot, as the environment's
 //! own dense reward does not.
 
+use std::borrow::Cow;
 use std::sync::{Arc, Mutex};
 
 use candle_core::{Device, Tensor};
@@ -246,15 +247,18 @@ impl VirlModel {
         frames
             .iter()
             .map(|f| {
-                if agent_node {
-                    return FrameGraph::new(f.rgb_hw3, s, s, f.boxes, &missed.draw(f.boxes.len()));
-                }
-                let nodes: Vec<ObjectBox> = f.boxes.iter().filter(|b| b.class != ObjectClass::Agent).copied().collect();
-                if nodes.is_empty() {
-                    return Err(VirlError::input(
-                        "a frame has no object but the agent, and this VIRL model has no agent node",
-                    ));
-                }
+                let nodes: Cow<[ObjectBox]> = if agent_node {
+                    Cow::Borrowed(f.boxes)
+                } else {
+                    let objects: Vec<ObjectBox> =
+                        f.boxes.iter().filter(|b| b.class != ObjectClass::Agent).copied().collect();
+                    if objects.is_empty() && !f.boxes.is_empty() {
+                        return Err(VirlError::input(
+                            "a frame has no object but the agent, and this VIRL model has no agent node",
+                        ));
+                    }
+                    Cow::Owned(objects)
+                };
                 FrameGraph::new(f.rgb_hw3, s, s, &nodes, &missed.draw(nodes.len()))
             })
             .collect()

@@ -177,8 +177,8 @@ impl RewardModel {
     }
 
     /// [`RewardModel::open`], refusing an encoder of another method than `method` with an
-    /// [`VirlError::Encoder`] that names both; [`MethodName::Virl`] takes either VIRL graph
-    /// (`virl` or `virl-no-agent`).
+    /// [`VirlError::Encoder`] that names both ([`MethodName::serves_as`]: `Virl` takes either
+    /// VIRL graph).
     pub fn open_method(spec: &str, method: MethodName) -> Result<Self> {
         Self::open_method_on(spec, method, &Device::Cpu)
     }
@@ -186,8 +186,7 @@ impl RewardModel {
     /// [`RewardModel::open_method`] with the parameters on `device`.
     pub fn open_method_on(spec: &str, method: MethodName, device: &Device) -> Result<Self> {
         let model = Self::open_on(spec, device)?;
-        let either_virl = method == MethodName::Virl && model.method() == MethodName::VirlNoAgent;
-        if model.method() != method && !either_virl {
+        if !model.method().serves_as(method) {
             return Err(VirlError::Encoder(format!(
                 "{spec} holds a {} encoder, not {method} (use the learned reward of any method for it)",
                 model.method()
