@@ -4,6 +4,7 @@ stop the others, and the same numbers on a local Ray instance as on the local po
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import signal
@@ -58,6 +59,34 @@ def test_a_quality_cell_tells_not_applicable_left_out_and_not_run_apart() -> Non
     assert quality_cell([{**rows[0], "applicable": False}], in_task=True) == "n/a"
     assert quality_cell([], in_task=True) == ""
     assert quality_cell([], in_task=False) == "—"
+
+
+def test_final_scores_say_not_applicable_only_where_the_method_cannot_take_the_count(tmp_path: Path) -> None:
+    from virl.bench.report import write_report
+
+    def cell(method: str, stages: dict[str, str]) -> dict[str, object]:
+        return {"task": "extrapolation-2to3", "method": method, "embodiment": "gripper", "seed": 0,
+                "missed_detection_p": 0.0, "stages": stages}  # fmt: skip
+
+    results = {
+        "quality/graphirl": {"applicable": False},  # 2-debris training, 3-debris videos
+        "quality/xirl": {"applicable": True, "spearman_reward_time": 0.5},  # run for quality only
+        "quality/tcn": {"applicable": True, "spearman_reward_time": 0.4},
+        "sac/tcn": {"final_eval_score": 0.25, "env_steps": 96, "curve": [[96, 0.25]]},
+    }
+    for sid, r in results.items():
+        (tmp_path / sid).mkdir(parents=True)
+        (tmp_path / sid / "result.json").write_text(json.dumps(r))
+    cells = [
+        cell("graphirl", {"quality": "quality/graphirl"}),
+        cell("xirl", {"quality": "quality/xirl"}),
+        cell("tcn", {"quality": "quality/tcn", "sac": "sac/tcn"}),
+    ]
+    (tmp_path / "grid.json").write_text(json.dumps({"cells": cells, "stages": {}, "budgets": ["smoke"]}))
+    write_report(tmp_path)
+    with (tmp_path / "report" / "final_scores.csv").open(newline="") as f:
+        finals = {r["method"]: r["final_eval_score"] for r in csv.DictReader(f)}
+    assert finals == {"graphirl": "n/a", "tcn": "0.25"}
 
 
 def test_expansion_shares_stages_and_marks_fixed_count_methods() -> None:

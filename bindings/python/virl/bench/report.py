@@ -214,8 +214,12 @@ def write_report(root: str | os.PathLike[str]) -> Path:
                 )  # fmt: skip
                 if r.get("final_eval_score") is not None:
                     finals[(panel, c["method"], c["embodiment"])].append(float(r["final_eval_score"]))
-        elif c["method"] not in REFERENCES:
-            final_rows.append({**base, "final_eval_score": "n/a"})
+        elif c["method"] not in REFERENCES and "quality" in c["stages"]:
+            # No SAC stage: n/a where the method cannot take the task's object count (its quality
+            # result says so); a cell run for its reward quality only gets no row.
+            q = _result(root, c["stages"]["quality"])
+            if q is not None and not q.get("applicable", True):
+                final_rows.append({**base, "final_eval_score": "n/a"})
         if "quality" in c["stages"]:
             q = _result(root, c["stages"]["quality"])
             if q is not None:
