@@ -320,3 +320,28 @@ def test_collected_results_report_alike_and_rebuild_what_a_pending_stage_needs(
             new = load_file(dest / sid / "encoder" / "encoder.safetensors")
             old = load_file(local_run / sid / "encoder" / "encoder.safetensors")
             assert {k: v.tobytes() for k, v in new.items()} == {k: v.tobytes() for k, v in old.items()}
+
+
+def test_the_cpu_grid_still_names_the_stages_kept_in_the_repository() -> None:
+    # examples/bench/cpu-stages holds the cpu grid's finished stages (long stick held out). A key
+    # added to the SAC config since then must leave their hashes alone at the value that
+    # computes what they did (store.HASH_NEUTRAL_SAC_KEYS), or a rerun would redo hours of work.
+    kept = Path(__file__).resolve().parents[1] / "examples" / "bench" / "cpu-stages"
+    tasks = ["extrapolation-2to3", "extrapolation-1to3"]
+    plan = expand(load_grid(), budget="cpu", tasks=tasks, embodiments=["long_stick"], seeds=3)
+    sac = [s for s in plan.stages if s.kind == "sac"]
+    assert len(sac) >= 30
+    missing = [s.id for s in plan.stages if not (kept / s.id / "result.json").is_file()]
+    assert missing == []
+    # Compiling the update is another computation: another folder.
+    compiled = expand(
+        load_grid(overrides=["budgets.cpu.sac.overrides.optim.compile=true"]),
+        budget="cpu",
+        tasks=tasks,
+        embodiments=["long_stick"],
+        seeds=3,
+    )
+    assert {s.id for s in compiled.stages if s.kind == "sac"}.isdisjoint(s.id for s in sac)
+    assert {s.id for s in compiled.stages if s.kind == "pretrain"} == {
+        s.id for s in plan.stages if s.kind == "pretrain"
+    }

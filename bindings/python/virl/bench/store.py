@@ -9,11 +9,14 @@ output folder, named by a hash of the stage's full resolved config, holding that
         .lock           held while a process runs the stage (virl.FolderLock)
         ...             the job's files (data/, encoder/, run/)
 
-Re-running a grid skips stages with ``result.json`` and resumes the others from their files.
+Re-running a grid skips stages with ``result.json`` and resumes the others from their files. A
+key added to the SAC config after stages were computed is left out of the hash at the value that
+computes what they did (:data:`HASH_NEUTRAL_SAC_KEYS`), so they keep their folders.
 """
 
 from __future__ import annotations
 
+import copy
 import functools
 import hashlib
 import json
@@ -23,10 +26,24 @@ from typing import Any
 
 from virl.atomic_write import write_text_atomic
 
-__all__ = ["HASH_LEN", "Stage", "config_hash", "read_json", "write_grid_json", "write_json_atomic"]
+__all__ = [
+    "HASH_LEN",
+    "HASH_NEUTRAL_SAC_KEYS",
+    "Stage",
+    "config_hash",
+    "hashed_config",
+    "read_json",
+    "write_grid_json",
+    "write_json_atomic",
+]
 
 #: Hex digits of the config hash in a folder name.
 HASH_LEN = 12
+
+#: SAC config keys added after stages had been computed, each with the value that computes what
+#: those stages did (the behaviour before the key existed). At that value a key is left out of the
+#: hash, so a finished stage keeps its folder; any other value is hashed as usual.
+HASH_NEUTRAL_SAC_KEYS: dict[tuple[str, ...], Any] = {("optim", "compile"): False}
 
 
 def canonical_json(value: Any) -> str:
@@ -37,6 +54,28 @@ def canonical_json(value: Any) -> str:
 def config_hash(config: dict[str, Any]) -> str:
     """SHA-256 of the canonical JSON of ``config``, first :data:`HASH_LEN` hex digits."""
     return hashlib.sha256(canonical_json(config).encode()).hexdigest()[:HASH_LEN]
+
+
+def hashed_config(config: dict[str, Any]) -> dict[str, Any]:
+    """``config`` as its hash sees it: a SAC config (under ``sac``) without the keys of
+    :data:`HASH_NEUTRAL_SAC_KEYS` that hold their neutral value."""
+    sac = config.get("sac")
+    if not isinstance(sac, dict):
+        return config
+    sac = copy.deepcopy(sac)
+    for path, neutral in HASH_NEUTRAL_SAC_KEYS.items():
+        *parents, leaf = path
+        node: Any = sac
+        for key in parents:
+            node = node.get(key) if isinstance(node, dict) else None
+        if (
+            isinstance(node, dict)
+            and leaf in node
+            and node[leaf] == neutral
+            and type(node[leaf]) is type(neutral)
+        ):
+            del node[leaf]
+    return {**config, "sac": sac}
 
 
 def write_json_atomic(path: Path, value: Any) -> None:
@@ -84,7 +123,7 @@ class Stage:
 
     @functools.cached_property
     def hash(self) -> str:
-        return config_hash({"kind": self.kind, **self.config})
+        return config_hash(hashed_config({"kind": self.kind, **self.config}))
 
     @functools.cached_property
     def id(self) -> str:

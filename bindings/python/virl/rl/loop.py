@@ -33,7 +33,6 @@ from omegaconf import OmegaConf
 from tensordict import TensorDictBase
 from torchrl.envs import EnvBase, ExplorationType, set_exploration_type
 from torchrl.modules import ProbabilisticActor
-from torchrl.objectives import LossModule
 
 from virl.atomic_write import atomic_path, write_text_atomic
 from virl.errors import InputError
@@ -51,8 +50,9 @@ from virl.rl.factories import (
     torch_device,
 )
 from virl.rl.metrics import MetricsLogger, Progress, save_plot
+from virl.rl.update import make_update
 
-__all__ = ["CHECKPOINT", "evaluate", "sac_update", "train"]
+__all__ = ["CHECKPOINT", "evaluate", "train"]
 
 CHECKPOINT = "checkpoint.pt"
 
@@ -77,28 +77,6 @@ def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
     """``torch.save``, atomically."""
     with atomic_path(path) as tmp:
         torch.save(payload, tmp)
-
-
-def sac_update(
-    loss_module: LossModule,
-    optimizers: Mapping[str, torch.optim.Optimizer],
-    batch: TensorDictBase,
-    update_actor: bool,
-) -> TensorDictBase:
-    """One gradient step on a replay batch: the critics always, the actor and the temperature
-    when ``update_actor``; returns the loss module's output (losses, alpha, entropy). The target
-    critics' soft update is the caller's."""
-    loss_td = loss_module(batch)
-    loss = loss_td["loss_qvalue"]
-    if update_actor:
-        loss = loss + loss_td["loss_actor"] + loss_td["loss_alpha"]
-    for opt in optimizers.values():
-        opt.zero_grad(set_to_none=True)
-    loss.backward()
-    for name, opt in optimizers.items():
-        if update_actor or name == "critic":
-            opt.step()
-    return loss_td
 
 
 def evaluate(eval_env: EnvBase, actor: ProbabilisticActor, seed: int, steps: int) -> dict[str, float]:
@@ -167,6 +145,7 @@ def _train(cfg: Config, out: Path, resume: bool, show_progress: bool, command: s
     model, actor = make_sac_agent(cfg, train_env)
     loss_module, target_updater = make_loss_module(cfg, model)
     optimizers = make_optimizer(cfg, loss_module)
+    update = make_update(cfg, loss_module, optimizers)
     replay_buffer = make_replay_buffer(cfg)
     multi_step = make_multi_step(cfg)
 
@@ -274,14 +253,13 @@ def _train(cfg: Config, out: Path, resume: bool, show_progress: bool, command: s
                 st["update_credit"] -= 1.0
                 # The actor and the temperature step every `policy_delay` critic updates.
                 update_actor = st["updates"] % policy_delay == 0
-                loss_td = sac_update(loss_module, optimizers, replay_buffer.sample(), update_actor)
+                loss_td = update(replay_buffer.sample(), update_actor)
                 st["updates"] += 1
                 if target_updater is not None and st["updates"] % target_period == 0:
                     target_updater.step()
                 losses.append(
                     torch.stack(
-                        [loss_td[k].detach() for k in ("loss_actor", "loss_qvalue", "loss_alpha")]
-                        + [loss_td["alpha"].detach(), loss_td["entropy"].detach()]
+                        [loss_td[k] for k in ("loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy")]
                     )
                 )
         split["update_s"] += time.monotonic() - tu

@@ -55,6 +55,8 @@ base:
     adam_beta1: 0.9
     loss_function: l2
     deactivate_vmap: false   # SACLoss: loop over the twin critics instead of torch.vmap
+    compile: false           # torch.compile the update (loss, backward, optimiser steps; virl.rl.update):
+                             # equal to eager to float rounding, not bitwise; needs a C++ compiler
   eval:
     every: 5000              # env steps
     episodes: 50             # deterministic (policy mean), one batched rollout
