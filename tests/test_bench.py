@@ -244,6 +244,35 @@ def test_killed_grid_resumes_and_a_failure_stops_nothing_else(local_run: Path) -
     assert '"done_now": 0' in again.stdout
 
 
+def test_sigterm_to_the_runner_stops_its_workers(tmp_path: Path) -> None:
+    out = tmp_path / "term"
+    cmd = [
+        sys.executable, "-m", "virl.bench", "run", "--tasks", "extrapolation-2to3", "--methods", "xirl",
+        "--embodiments", "gripper", "--budget", "smoke", "--out", str(out), "--jobs", "2", "--no-progress",
+    ]  # fmt: skip
+    with (tmp_path / "run.log").open("w") as log:
+        proc = subprocess.Popen(cmd, stdout=log, stderr=log, start_new_session=True)
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline and not list(out.glob("pretrain/*/log.txt")):
+            assert proc.poll() is None, (tmp_path / "run.log").read_text()[-3000:]
+            time.sleep(0.05)
+        os.kill(proc.pid, signal.SIGTERM)  # the runner only, as `kill PID` does
+        assert proc.wait(timeout=60) == 128 + signal.SIGTERM
+    # No worker is left running in the runner's process group.
+    deadline = time.monotonic() + 30
+    while True:
+        try:
+            os.killpg(proc.pid, 0)
+        except ProcessLookupError:
+            break
+        assert time.monotonic() < deadline, "a worker outlived the runner"
+        time.sleep(0.1)
+    # The stopped stage is not done; the next run finishes the grid.
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=600, check=False)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert all((d / "result.json").is_file() for d in out.glob("pretrain/*"))
+
+
 def test_ray_gives_the_same_numbers_as_the_local_pool(local_run: Path, tmp_path: Path) -> None:
     pytest.importorskip("ray")
     out = tmp_path / "ray"

@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import sys
 import time
 from pathlib import Path
@@ -237,10 +238,17 @@ def run(args: argparse.Namespace) -> int:
     return 1 if outcome.failed or outcome.skipped else 0
 
 
+def _exit_on_sigterm(signum: int, frame: Any) -> None:
+    raise SystemExit(128 + signum)
+
+
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     try:
         if args.command == "run":
+            # `kill PID` (a scheduler's timeout, say) unwinds like Ctrl-C, so that the local pool
+            # stops its workers instead of leaving them running without it.
+            signal.signal(signal.SIGTERM, _exit_on_sigterm)
             code = run(args)
         elif args.command == "collect":
             got = collect(args.sources, args.into, results_only=args.results_only)

@@ -120,9 +120,26 @@ class LocalExecutor:
                         finished.add(s.id)
                         out.done.append(s.id)
                         on_event(Event("done", s, time.monotonic() - t0))
+        except BaseException:
+            # Interrupted (Ctrl-C, SIGTERM via the CLI): stop the running stages now rather than
+            # wait for them; each resumes from its files on the next run.
+            _terminate_workers(pool)
+            raise
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
         return out
+
+
+def _terminate_workers(pool: cf.ProcessPoolExecutor) -> None:
+    """Terminates a process pool's workers and waits for them to exit."""
+    # The pool has no public way to stop running tasks; its worker processes are `_processes`.
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in procs:
+        if p.is_alive():
+            p.terminate()
+    for p in procs:
+        p.join(timeout=30)
 
 
 def _ray_stage(root: str, stage_dict: dict[str, Any], threads: int, *deps: Any) -> dict[str, Any]:
