@@ -4,6 +4,8 @@
 At the ``cpu`` preset's size (128 x 2 MLPs, batch 128) an update is a few hundred small
 operations, and eager PyTorch spends most of its time dispatching them; inductor fuses them into a
 few C++ kernels (``benchmarks/sac_update_cost.py --compile both`` measures the two side by side).
+On this project's 2-core CPU machine that made an update 1.5x faster and a run's updates 1.17x
+faster after a minute of compiling (``examples/sac/README.md``), so the presets stay eager.
 
 What stays the same: TorchRL's ``SACLoss`` and the optimisers are the ones the eager update uses
 (compiling traces them, it does not replace them), and the random numbers of the actor's samples
