@@ -83,7 +83,8 @@ budgets:
       preset: cpu
       # Where the cpu preset's env-reward reference (LayerNorm critics) first passes 0.5 (seed 0,
       # 3 debris): long stick 0.89 at 5k and 1.00 at 30k (seeds 0-2: 1.00 / 1.00 / 0.99); medium
-      # stick 0.52 at 30k, 0.61 at 60k; gripper 0.54 at 60k, 0.83 at 200k; short stick 0.51 at 200k
+      # stick 0.52 at 30k, 0.61 at 60k (the bench's own run of seed 0 with today's code, eval every
+      # 5k: 0.51 at 60k); gripper 0.54 at 60k, 0.83 at 200k; short stick 0.51 at 200k
       # (examples/sac/README.md).
       total_steps: {gripper: 200000, short_stick: 200000, medium_stick: 60000, long_stick: 30000}
       overrides:
