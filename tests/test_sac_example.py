@@ -7,6 +7,7 @@ import csv
 import json
 import subprocess
 import sys
+from importlib.metadata import version
 from pathlib import Path
 
 import pytest
@@ -52,6 +53,8 @@ def test_sac_smoke_resume_and_seed(tmp_path: Path) -> None:
     for name in ("metrics.csv", "results.json", "checkpoint.pt", "config.yaml"):
         assert (a / name).is_file(), name
     assert res["env_steps"] == 192 and res["updates"] > 0
+    # What computed it is recorded.
+    assert res["versions"]["virl"] == version("virl") and res["versions"]["torch"] == version("torch")
     assert 0.0 <= res["final_eval_score"] <= 1.0
     first = rows(a)
     assert [int(r["env_steps"]) for r in first] == [192]

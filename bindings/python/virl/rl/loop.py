@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import os
+import platform
 import random
 import sys
 import time
@@ -71,6 +72,19 @@ def set_rng_state(state: dict[str, Any]) -> None:
     random.setstate(state["python"])
     np.random.set_state(state["numpy"])
     torch.set_rng_state(state["torch"])
+
+
+def package_versions() -> dict[str, str]:
+    """The versions of the packages a run's numbers depend on ("none" where one is not installed)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    out: dict[str, str] = {"python": platform.python_version()}
+    for name in ("virl", "torch", "torchrl", "tensordict", "numpy"):
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = "none"
+    return out
 
 
 def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
@@ -308,6 +322,8 @@ def _train(cfg: Config, out: Path, resume: bool, show_progress: bool, command: s
         },
         "curve": [[int(r["env_steps"]), float(r["eval_score_mean"])] for r in rows],
         "command": command if command is not None else " ".join([sys.executable, *sys.argv]),
+        # What computed it: results of one config and seed differ across these versions.
+        "versions": package_versions(),
     }
     write_text_atomic(out / "results.json", json.dumps(results, indent=2) + "\n")
     title = f"SAC {cfg['env']['id']} {cfg['env']['embodiment']} ({cfg.get('preset')}, seed {seed})"
