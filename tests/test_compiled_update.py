@@ -1,7 +1,7 @@
 """``optim.compile``: the compiled SAC update computes what the eager one does (to float
 rounding, with the same random numbers), a compiled update is deterministic, and a missing C++
-compiler is a clear error before anything runs. (The loop under compile, resumed and re-seeded:
-``test_sac_example.py``.)"""
+compiler is a clear error before anything runs; a compiled run trains, checkpoints and resumes.
+(The presets do not compile: ``test_sac_example.py`` covers the eager loop.)"""
 
 from __future__ import annotations
 

@@ -2,8 +2,9 @@
 ``optim.compile: true``, under ``torch.compile``.
 
 At the ``cpu`` preset's size (128 x 2 MLPs, batch 128) an update is a few hundred small
-operations, and eager PyTorch spends most of its time dispatching them; inductor fuses them into a
-few C++ kernels (``benchmarks/sac_update_cost.py --compile both`` measures the two side by side).
+operations, and eager PyTorch spends much of its time dispatching them; inductor fuses the
+elementwise ones into C++ kernels, the matrix products stay library calls
+(``benchmarks/sac_update_cost.py --compile both`` measures the two side by side).
 On this project's 2-core CPU machine that made an update 1.5x faster and a run's updates 1.17x
 faster after a minute of compiling (``examples/sac/README.md``), so the presets stay eager.
 
