@@ -105,6 +105,8 @@ def test_a_missing_cxx_compiler_is_named(monkeypatch: pytest.MonkeyPatch) -> Non
     cfg = load_config("cpu", [*SMALL, "optim.compile=true"])
     with pytest.raises(ConfigError, match="C\\+\\+ compiler"):
         make_update(cfg, None, {})  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match=r"optim\.compile must be true or false, got 'fast'"):
+        make_update(load_config("cpu", [*SMALL, "optim.compile=fast"]), None, {})  # type: ignore[arg-type]
     # Eager needs no compiler.
     assert callable(make_update({**cfg, "optim": {**cfg["optim"], "compile": False}}, None, {}))  # type: ignore[arg-type]
 

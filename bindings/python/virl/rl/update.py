@@ -80,7 +80,10 @@ def make_update(
     def update(batch: TensorDictBase, update_actor: bool) -> TensorDictBase:
         return sac_update(loss_module, optimizers, batch, update_actor)
 
-    if not bool(cfg["optim"].get("compile", False)):
+    on = cfg["optim"].get("compile", False)
+    if not isinstance(on, bool):
+        raise ConfigError(f"optim.compile must be true or false, got {on!r}")
+    if not on:
         return update
     check_compiler()
     import torch._inductor.config as inductor_config
