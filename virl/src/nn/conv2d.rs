@@ -267,6 +267,24 @@ impl Im2ColGeom {
         (CONV_CHUNK_COLS / per_image.max(1)).clamp(1, self.n.max(1))
     }
 
+    /// Images per chunk of the backward pass: the forward pass's ([`Im2ColGeom::images_per_chunk`]),
+    /// or more where the kernel's gradient outgrows the cache ([`DW_CACHE_FLOATS`]). Each chunk
+    /// adds one product into `dW` whose inner dimension is the chunk's output positions; one
+    /// image of a small map (the `paper` preset's last stages, 7x7 and 4x4 at 112 px) made that
+    /// a rank-49 or rank-16 update reading and writing the whole `dW` (up to 9.4 MB) per image.
+    /// Chunks grow towards [`DW_MIN_INNER`] positions, their columns capped at
+    /// [`BWD_CHUNK_COLS`]. A function of the shapes only, as the forward pass's; the `small`
+    /// preset's kernels (at most 147K entries) keep the forward pass's chunks.
+    fn backward_images_per_chunk(&self, o: usize) -> usize {
+        let chunk = self.images_per_chunk();
+        if self.k * self.k * self.c * o <= DW_CACHE_FLOATS {
+            return chunk;
+        }
+        let per_image = (self.k * self.k * self.c * self.oh * self.ow).max(1);
+        let want = DW_MIN_INNER.div_ceil((self.oh * self.ow).max(1));
+        chunk.max(want.min(BWD_CHUNK_COLS / per_image)).clamp(1, self.n.max(1))
+    }
+
     /// This geometry restricted to `n` images.
     fn with_images(&self, n: usize) -> Self {
         Self { n, ..*self }
@@ -278,6 +296,16 @@ impl Im2ColGeom {
 /// entries were alike and 1.2x to 1.8x faster than one chunk of the whole batch; 256K and more
 /// were slower.
 const CONV_CHUNK_COLS: usize = 1 << 15;
+
+/// Kernel gradients up to this many entries (1 MiB) keep the forward pass's chunks in the
+/// backward pass ([`Im2ColGeom::backward_images_per_chunk`]).
+const DW_CACHE_FLOATS: usize = 1 << 18;
+
+/// Output positions a backward chunk's `dW` product aims for as its inner dimension.
+const DW_MIN_INNER: usize = 256;
+
+/// Column entries a backward chunk grown for `dW` holds at most (8 MiB).
+const BWD_CHUNK_COLS: usize = 1 << 21;
 
 /// The most groups of chunks a training convolution's backward pass sums `dW` over, each
 /// group on one thread (a fixed number, so that the sums do not depend on the thread count).
@@ -741,7 +769,8 @@ impl ConvOp {
     }
 
     /// `(dx, dW, db)`; `dx` only when `x` tracks gradients, `db` only with a bias. Chunk by
-    /// chunk of images (as the forward pass), in groups of chunks: the columns are recomputed,
+    /// chunk of images (as the forward pass's, or larger where `dW` is large:
+    /// [`Im2ColGeom::backward_images_per_chunk`]), in groups of chunks: the columns are recomputed,
     /// the group's `dW += g @ cols^T` and `dx = col2im(W^T @ g)` (or the flipped kernel's
     /// convolution) for the chunk's images; then the groups' `dW` summed in order.
     pub(crate) fn bwd_all(
@@ -776,7 +805,7 @@ impl ConvOp {
         });
         let w_mat_t = if want_dx && dx_geom.is_none() { with_values(w, |wv| self.w_mat_t(wv, o))? } else { Vec::new() };
         let w_flip = if dx_geom.is_some() { with_values(w, |wv| self.w_flip_mat(wv, o))? } else { Vec::new() };
-        let chunk = g.images_per_chunk();
+        let chunk = g.backward_images_per_chunk(o);
         let hw = g.h * g.w;
         // The chunks in at most DW_GROUPS groups of consecutive chunks, a partition fixed by the
         // shapes: a group's `dW` and `db` accumulate chunk by chunk, the groups' sums are added
@@ -1198,15 +1227,23 @@ mod tests {
     fn training_conv_gives_the_same_bits_on_any_thread_count_and_matches_the_view_path() {
         let dev = &Device::Cpu;
         // 40 one-image chunks in 14 groups (13 of three chunks, one of one), with a bias; a
-        // stride-2 convolution (col2im's input gradient) in chunks of several images
-        for (n, c, o, k, s, p, h, w, bias) in
-            [(40, 16, 8, 3, 1, 1, 16, 16, true), (37, 8, 4, 3, 2, 1, 16, 16, false), (3, 4, 5, 3, 1, 1, 6, 7, true)]
-        {
+        // stride-2 convolution (col2im's input gradient) in chunks of several images; a kernel
+        // gradient larger than DW_CACHE_FLOATS on 4x4 maps, whose backward pass takes chunks
+        // of 16 images (16 and 5) where the forward pass takes one
+        for (n, c, o, k, s, p, h, w, bias) in [
+            (40, 16, 8, 3, 1, 1, 16, 16, true),
+            (37, 8, 4, 3, 2, 1, 16, 16, false),
+            (3, 4, 5, 3, 1, 1, 6, 7, true),
+            (21, 176, 176, 3, 1, 1, 4, 4, false),
+        ] {
             let x = Var::randn(0f32, 1f32, (n, c, h, w), dev).unwrap();
             let wt = Var::randn(0f32, 1f32, (o, c, k, k), dev).unwrap();
             let b = bias.then(|| Var::randn(0f32, 1f32, o, dev).unwrap());
             let conv = Conv2d::from_parts(wt.as_tensor().clone(), b.as_ref().map(|b| b.as_tensor().clone()), s, p);
             let (oh, ow) = ((h + 2 * p - k) / s + 1, (w + 2 * p - k) / s + 1);
+            let geom = Im2ColGeom { n, c, h, w, k, s, p, oh, ow };
+            let grown = geom.backward_images_per_chunk(o) > geom.images_per_chunk();
+            assert_eq!(grown, c == 176, "backward chunks {} of {n}", geom.backward_images_per_chunk(o));
             let r = Tensor::randn(0f32, 1f32, (n, o, oh, ow), dev).unwrap();
             let bits = |t: &Tensor| -> Vec<u32> {
                 t.flatten_all().unwrap().to_vec1::<f32>().unwrap().iter().map(|v| v.to_bits()).collect()
