@@ -69,8 +69,14 @@ def test_sac_smoke_resume_and_seed(tmp_path: Path) -> None:
         check=False,
     )
     assert refused.returncode != 0 and "--resume" in refused.stderr
+    parts = res["time_split_s"]["collect_parts_s"]
+    # the env's reward: no learned reward's frames or model; the simulator within collecting
+    assert parts["reward_render_s"] == 0.0 and parts["reward_model_s"] == 0.0
+    assert 0.0 < parts["env_step_s"] <= res["time_split_s"]["collect_s"] + 0.006
     res = train(a, 384, "--resume")
     assert res["env_steps"] == 384
+    # a resume adds its process's timers to the checkpoint's
+    assert res["time_split_s"]["collect_parts_s"]["env_step_s"] > parts["env_step_s"]
     assert [int(r["env_steps"]) for r in rows(a)] == [192, 384]
     assert rows(a)[0] == first[0]
 
@@ -88,6 +94,13 @@ def test_learned_reward_run_random_baseline_and_plot(tmp_path: Path) -> None:
     out = tmp_path / "virl"
     res = train(out, 96, "--reward", "virl", "--encoder", "builtin:gripper", "--eval-every", "96")
     assert res["reward"] == "virl" and res["env_steps"] == 96
+    split = res["time_split_s"]
+    parts = split["collect_parts_s"]
+    assert parts["reward_render_s"] > 0.0 and parts["reward_model_s"] > 0.0
+    # the parts are within collecting (collect_s rounded to 0.01 s, the parts to 0.1 ms)
+    named = parts["env_step_s"] + parts["reward_render_s"] + parts["reward_model_s"]
+    assert named <= split["collect_s"] + 0.006
+    assert parts["other_s"] == pytest.approx(max(split["collect_s"] - named, 0.0), abs=0.006)
     assert 0.0 <= res["final_eval_score"] <= 1.0
     here = SCRIPT.parent
     rnd = tmp_path / "random.json"

@@ -131,3 +131,28 @@ def test_missed_detections_change_the_reward_and_repeat_per_seed() -> None:
             rs[k].append(e.step(act)[1])
     assert rs[1] == rs[2], "the same seed gives the same missed detections"
     assert rs[0] != rs[1]
+
+
+def test_the_vector_env_times_its_steps_by_part() -> None:
+    # The native env's timers: the simulator always; the learned reward's rendering only when
+    # the observations are not already frames at the model's size; its model only with one.
+    size = virl.RewardModel("builtin:longstick").render_size_px
+    kinds = {
+        "env": {},
+        "virl": {"reward": "virl"},
+        "virl, pixels at the model's size": {"reward": "virl", "observation": "pixels", "frame_size": size},
+    }
+    timings = {}
+    for kind, kwargs in kinds.items():
+        envs = gym.make_vec("VIRL-SweepToGoal-1debris", num_envs=2, embodiment="longstick", **kwargs)
+        envs.reset(seed=5)
+        act = np.full(envs.action_space.shape, 0.5, dtype=np.float32)
+        for _ in range(4):
+            envs.step(act)
+        timings[kind] = envs.unwrapped.native.step_timings()
+    for kind, t in timings.items():
+        assert t["steps"] == 4 and t["env_step_s"] > 0.0, kind
+    assert timings["env"]["reward_render_s"] == 0.0 and timings["env"]["reward_model_s"] == 0.0
+    assert timings["virl"]["reward_render_s"] > 0.0 and timings["virl"]["reward_model_s"] > 0.0
+    reused = timings["virl, pixels at the model's size"]
+    assert reused["reward_render_s"] == 0.0 and reused["reward_model_s"] > 0.0

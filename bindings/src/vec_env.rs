@@ -7,7 +7,8 @@ use crate::error::VirlResult;
 use crate::reward_model::{lock, PyRewardModel, SharedReward};
 use numpy::{PyArray1, PyArray2, PyArray4};
 use pyo3::prelude::*;
-use pyo3::types::PyList;
+use pyo3::types::{PyDict, PyList};
+use std::time::{Duration, Instant};
 use virl_envs::{AutoReset, Renderer, VecEnv, VecStepBuffers};
 
 type States<'py> = Bound<'py, PyArray2<f32>>;
@@ -43,6 +44,21 @@ pub(crate) struct PyVecEnv {
     scratch_states: Vec<f32>,
     scratch_frames: Vec<u8>,
     observe_only: Vec<bool>,
+    timings: StepTimings,
+}
+
+/// Where `step`'s time went since the env was made: wall time of each part, summed over calls.
+#[derive(Debug, Default, Clone, Copy)]
+struct StepTimings {
+    /// `step` calls.
+    steps: u64,
+    /// The simulator: physics, state vectors, and the observation frames when `pixels`.
+    env_step: Duration,
+    /// Frames rendered at the reward model's size for it (none when the observation frames are
+    /// already at that size).
+    reward_render: Duration,
+    /// The learned reward of those frames: detection or boxes, graphify, encoder, distance.
+    reward_model: Duration,
 }
 
 impl PyVecEnv {
@@ -98,18 +114,24 @@ impl PyVecEnv {
         };
         let (vec, states, scratch, none) =
             (&mut self.vec, &mut self.scratch_states, &mut self.scratch_frames, &self.observe_only);
+        let timings = &mut self.timings;
         let learned = py.detach(|| -> VirlResult<Vec<f32>> {
             let frames = match frames {
                 Some(f) => f,
                 None => {
                     // Render at the model's size.
+                    let t0 = Instant::now();
                     states.resize(n * vec.spec().state_dim, 0.0);
                     scratch.resize(n * (size as usize).pow(2) * 3, 0);
                     vec.reset(Some(none), None, states, Some((scratch, size)))?;
+                    timings.reward_render += t0.elapsed();
                     scratch
                 }
             };
-            Ok(lock(model)?.rewards_of_rendered(vec.envs(), Some(frames))?)
+            let t0 = Instant::now();
+            let learned = lock(model)?.rewards_of_rendered(vec.envs(), Some(frames))?;
+            timings.reward_model += t0.elapsed();
+            Ok(learned)
         })?;
         rewards.copy_from_slice(&learned);
         Ok(())
@@ -153,6 +175,7 @@ impl PyVecEnv {
             scratch_states: Vec::new(),
             scratch_frames: Vec::new(),
             observe_only: vec![false; num_envs],
+            timings: StepTimings::default(),
         })
     }
 
@@ -193,13 +216,30 @@ impl PyVecEnv {
         let mut rw = StepViews::new(&states, &frames, &rewards, &scores, &success, &truncated)?;
         let (vec, size) = (&mut self.vec, self.frame_size);
         let (bufs, ok) = rw.buffers(size)?;
+        let t0 = Instant::now();
         let ended = py.detach(|| step_batch(vec, &a, bufs, ok))?;
+        self.timings.env_step += t0.elapsed();
+        self.timings.steps += 1;
         if self.reward.is_some() {
             self.learned_rewards(py, &mut rw)?;
         }
         drop(rw);
         let (fin_s, fin_f) = if same_step && ended { self.restart_ended(py, &states, &frames)? } else { (None, None) };
         Ok((states, frames, rewards, scores, success, truncated, fin_s, fin_f))
+    }
+
+    /// Where `step`'s wall time went since the env was made, summed over its calls: a dict of
+    /// `steps` (calls), `env_step_s` (physics, state vectors and, with `pixels`, the observation
+    /// frames), `reward_render_s` (frames rendered at the reward model's size for it) and
+    /// `reward_model_s` (the learned reward of those frames); the last two are 0 without a model.
+    fn step_timings<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let t = self.timings;
+        let d = PyDict::new(py);
+        d.set_item("steps", t.steps)?;
+        d.set_item("env_step_s", t.env_step.as_secs_f64())?;
+        d.set_item("reward_render_s", t.reward_render.as_secs_f64())?;
+        d.set_item("reward_model_s", t.reward_model.as_secs_f64())?;
+        Ok(d)
     }
 
     /// Every env's current frame, without stepping: uint8 `(n, frame_size, frame_size, 3)`.

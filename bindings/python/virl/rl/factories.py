@@ -137,6 +137,14 @@ def max_episode_steps(env: EnvBase) -> int:
     return int(base._env.unwrapped.max_episode_steps)  # type: ignore[union-attr]
 
 
+def step_timings(env: EnvBase) -> dict[str, float]:
+    """Seconds the native vector env behind the wrappers spent in its steps since it was made:
+    ``env_step_s`` (the simulator), ``reward_render_s`` and ``reward_model_s`` (the learned
+    reward's frames and model; 0 with the env's reward), ``steps`` (batched step calls)."""
+    base = env.base_env if isinstance(env, TransformedEnv) else env
+    return dict(base._env.unwrapped.native.step_timings())  # type: ignore[union-attr]
+
+
 # ====================================================================
 # Collector and replay buffer
 # ---------------------------

@@ -48,12 +48,16 @@ from virl.rl.factories import (
     make_replay_buffer,
     make_sac_agent,
     max_episode_steps,
+    step_timings,
     torch_device,
 )
 from virl.rl.metrics import MetricsLogger, Progress, save_plot
 from virl.rl.update import make_update
 
 __all__ = ["CHECKPOINT", "evaluate", "train"]
+
+# The native env's step timers that results.json reports within collect_s.
+COLLECT_PARTS = ("env_step_s", "reward_render_s", "reward_model_s")
 
 CHECKPOINT = "checkpoint.pt"
 
@@ -182,6 +186,9 @@ def _train(cfg: Config, out: Path, resume: bool, show_progress: bool, command: s
         "update_credit": 0.0,
     }
     split = {"collect_s": 0.0, "update_s": 0.0, "eval_s": 0.0, "checkpoint_s": 0.0}
+    # Within collect: the native env's own timers (simulator, the learned reward's rendering and
+    # model), summed over the run's processes (a resume adds its env's to the checkpoint's).
+    parts_before = dict.fromkeys(COLLECT_PARTS, 0.0)
     if ckpt is not None:
         loss_module.load_state_dict(ckpt["loss_module"])
         for name, opt in optimizers.items():
@@ -190,6 +197,7 @@ def _train(cfg: Config, out: Path, resume: bool, show_progress: bool, command: s
             replay_buffer.load_state_dict(ckpt["replay_buffer"])
         st.update(ckpt["state"])
         split.update(ckpt.get("time_split", {}))
+        parts_before.update(ckpt.get("collect_parts", {}))
         set_rng_state(ckpt["rng"])
         print(f"resumed at {st['env_steps']} env steps", file=sys.stderr)
     # A resumed run starts fresh episodes (the simulator's streams are not checkpointed), seeded
@@ -232,6 +240,10 @@ def _train(cfg: Config, out: Path, resume: bool, show_progress: bool, command: s
         logger.log(row)
         last.update(metrics)
 
+    def collect_parts() -> dict[str, float]:
+        now = step_timings(train_env)
+        return {k: parts_before[k] + float(now[k]) for k in COLLECT_PARTS}
+
     def checkpoint() -> None:
         tc = time.monotonic()
         st["wall_s"] = time.monotonic() - t0
@@ -239,6 +251,7 @@ def _train(cfg: Config, out: Path, resume: bool, show_progress: bool, command: s
             "config": cfg,
             "state": dict(st),
             "time_split": dict(split),
+            "collect_parts": collect_parts(),
             "loss_module": loss_module.state_dict(),  # actor, critics, target critics, log_alpha
             "optimizers": {k: o.state_dict() for k, o in optimizers.items()},
             "rng": rng_state(),
@@ -297,6 +310,7 @@ def _train(cfg: Config, out: Path, resume: bool, show_progress: bool, command: s
     threshold = float(cfg["eval"]["threshold"])
     reached = [int(r["env_steps"]) for r in rows if float(r["eval_score_mean"]) >= threshold]
     train_s = max(wall_s - st["eval_wall_s"], 1e-9)
+    parts = collect_parts()
     results = {
         "env_id": cfg["env"]["id"],
         "embodiment": cfg["env"]["embodiment"],
@@ -319,6 +333,13 @@ def _train(cfg: Config, out: Path, resume: bool, show_progress: bool, command: s
         "time_split_s": {
             **{k: round(v, 2) for k, v in split.items()},
             "other_s": round(max(wall_s - sum(split.values()), 0.0), 2),
+            # collect_s's parts: the simulator, the learned reward's frames and its model (both
+            # 0 with the env's reward), and the rest (the policy's actions, TorchRL's collector
+            # and transforms), to 0.1 ms: a short run's reward may take less than 10 ms.
+            "collect_parts_s": {
+                **{k: round(v, 4) for k, v in parts.items()},
+                "other_s": round(max(split["collect_s"] - sum(parts.values()), 0.0), 4),
+            },
         },
         "curve": [[int(r["env_steps"]), float(r["eval_score_mean"])] for r in rows],
         "command": command if command is not None else " ".join([sys.executable, *sys.argv]),
