@@ -1,10 +1,16 @@
 //! N environments stepped in parallel with rayon, writing into caller-provided buffers.
+//!
+//! With one thread in rayon's pool (`RAYON_NUM_THREADS=1`, as SAC runs and the benchmark's jobs
+//! set it) the envs are stepped on the calling thread instead: a one-thread pool only hands the
+//! work to its own thread while the caller waits, and waking that thread after the caller did
+//! something else (a policy's forward pass, a learned reward) took 1-3 ms a step on a loaded
+//! 2-core machine, several times the physics of four envs. Each env is independent, so the
+//! results are the same either way.
 
 use crate::config::EnvConfig;
 use crate::env::SweepToGoalEnv;
 use crate::error::{EnvError, Result};
 use crate::spec::EnvSpec;
-use rayon::iter::Either;
 use rayon::prelude::*;
 
 /// What happens to an environment whose episode ends during `step`.
@@ -51,8 +57,22 @@ fn check_len(what: &'static str, got: usize, expected: usize) -> Result<()> {
     }
 }
 
-fn none_iter<'a, T: Send + 'a>(n: usize) -> impl IndexedParallelIterator<Item = Option<&'a mut [T]>> {
-    (0..n).into_par_iter().map(|_| None)
+/// `buf` in `n` rows of `len` entries, each `Some`, or `n` times `None` without a buffer.
+fn rows<T>(buf: Option<&mut [T]>, len: usize, n: usize) -> Vec<Option<&mut [T]>> {
+    match buf {
+        Some(b) => b.chunks_mut(len.max(1)).map(Some).collect(),
+        None => (0..n).map(|_| None).collect(),
+    }
+}
+
+/// `f` on every item: in parallel on rayon's pool when it has more than one thread, else in
+/// order on the calling thread (module docs). Errors as `try_for_each`'s.
+fn try_for_each_env<T: Send>(items: Vec<T>, f: impl Fn(T) -> Result<()> + Sync + Send) -> Result<()> {
+    if items.len() > 1 && rayon::current_num_threads() > 1 {
+        items.into_par_iter().try_for_each(f)
+    } else {
+        items.into_iter().try_for_each(f)
+    }
 }
 
 impl VecEnv {
@@ -105,23 +125,18 @@ impl VecEnv {
         let sd = self.spec.state_dim;
         check_len("states", states.len(), n * sd)?;
         let (frames, size) = split_frames(frames, n)?;
-        let frame_len = (size as usize).pow(2) * 3;
-        let frames_it = match frames {
-            Some(f) => Either::Left(f.par_chunks_mut(frame_len).map(Some)),
-            None => Either::Right(none_iter(n)),
-        };
-        self.envs.par_iter_mut().enumerate().zip(states.par_chunks_mut(sd)).zip(frames_it).try_for_each(
-            |(((i, env), state), frame)| {
-                if mask.is_none_or(|m| m[i]) {
-                    env.reset(seeds.map(|s| s[i]));
-                }
-                env.state_into(state)?;
-                match frame {
-                    Some(f) => env.render_into(size, f),
-                    None => Ok(()),
-                }
-            },
-        )
+        let frames = rows(frames, (size as usize).pow(2) * 3, n);
+        let items: Vec<_> = self.envs.iter_mut().enumerate().zip(states.chunks_mut(sd)).zip(frames).collect();
+        try_for_each_env(items, |(((i, env), state), frame)| {
+            if mask.is_none_or(|m| m[i]) {
+                env.reset(seeds.map(|s| s[i]));
+            }
+            env.state_into(state)?;
+            match frame {
+                Some(f) => env.render_into(size, f),
+                None => Ok(()),
+            }
+        })
     }
 
     /// Steps every environment with its row of `actions` (`n * action_dim`, row-major).
@@ -146,45 +161,40 @@ impl VecEnv {
             }
         }
         let (frames, size) = split_frames(out.frames, n)?;
-        let frame_len = (size as usize).pow(2) * 3;
-        let frames_it = match frames {
-            Some(f) => Either::Left(f.par_chunks_mut(frame_len).map(Some)),
-            None => Either::Right(none_iter(n)),
-        };
-        let finals_it = match out.final_states {
-            Some(f) => Either::Left(f.par_chunks_mut(sd).map(Some)),
-            None => Either::Right(none_iter(n)),
-        };
-        self.envs
-            .par_iter_mut()
-            .zip(actions.par_chunks(ad))
-            .zip(out.states.par_chunks_mut(sd))
-            .zip(out.rewards.par_iter_mut())
-            .zip(out.scores.par_iter_mut())
-            .zip(out.truncated.par_iter_mut())
-            .zip(frames_it)
-            .zip(finals_it)
-            .try_for_each(|(((((((env, action), state), reward), score), truncated), frame), fin)| {
-                if env.is_over() {
-                    // Only reachable with SameStep after an external change; start afresh.
-                    env.reset(None);
+        let frames = rows(frames, (size as usize).pow(2) * 3, n);
+        let finals = rows(out.final_states, sd, n);
+        let items: Vec<_> = self
+            .envs
+            .iter_mut()
+            .zip(actions.chunks(ad))
+            .zip(out.states.chunks_mut(sd))
+            .zip(out.rewards.iter_mut())
+            .zip(out.scores.iter_mut())
+            .zip(out.truncated.iter_mut())
+            .zip(frames)
+            .zip(finals)
+            .collect();
+        try_for_each_env(items, |(((((((env, action), state), reward), score), truncated), frame), fin)| {
+            if env.is_over() {
+                // Only reachable with SameStep after an external change; start afresh.
+                env.reset(None);
+            }
+            let o = env.step(action)?;
+            *reward = o.reward;
+            *score = o.eval_score;
+            *truncated = o.truncated;
+            if o.truncated && autoreset == AutoReset::SameStep {
+                if let Some(f) = fin {
+                    env.state_into(f)?;
                 }
-                let o = env.step(action)?;
-                *reward = o.reward;
-                *score = o.eval_score;
-                *truncated = o.truncated;
-                if o.truncated && autoreset == AutoReset::SameStep {
-                    if let Some(f) = fin {
-                        env.state_into(f)?;
-                    }
-                    env.reset(None);
-                }
-                env.state_into(state)?;
-                match frame {
-                    Some(f) => env.render_into(size, f),
-                    None => Ok(()),
-                }
-            })
+                env.reset(None);
+            }
+            env.state_into(state)?;
+            match frame {
+                Some(f) => env.render_into(size, f),
+                None => Ok(()),
+            }
+        })
     }
 }
 

@@ -1,5 +1,6 @@
 //! The vector environment: equal to stepping single environments, masked resets, autoreset,
-//! and all-or-nothing validation of a batch.
+//! and all-or-nothing validation of a batch; stepped on the calling thread (a one-thread pool)
+//! and in parallel alike.
 
 use virl_envs::{AutoReset, Embodiment, EnvConfig, EnvError, EnvRng, SweepToGoalEnv, VecEnv, VecStepBuffers};
 
@@ -35,8 +36,20 @@ impl Out {
     }
 }
 
+/// `f` on a rayon pool of `threads` threads: one thread steps the envs on the calling thread,
+/// more step them in parallel (`virl_envs::VecEnv`'s docs).
+fn on_threads(threads: usize, f: impl FnOnce() + Send) {
+    rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("pool").install(f)
+}
+
 #[test]
 fn vec_env_equals_independent_single_envs() {
+    for threads in [1, 3] {
+        on_threads(threads, vec_env_equals_independent_single_envs_here);
+    }
+}
+
+fn vec_env_equals_independent_single_envs_here() {
     let cfg = EnvConfig::new(Embodiment::Gripper, 3);
     let (n, size) = (5usize, 48u32);
     let mut venv = VecEnv::new(cfg.clone(), n, 100).expect("vec env");
@@ -89,6 +102,12 @@ fn masked_reset_touches_only_masked_envs() {
 
 #[test]
 fn same_step_autoreset_reports_final_states_and_restarts() {
+    for threads in [1, 3] {
+        on_threads(threads, same_step_autoreset_here);
+    }
+}
+
+fn same_step_autoreset_here() {
     let cfg = EnvConfig { max_episode_steps: Some(3), ..EnvConfig::new(Embodiment::MediumStick, 1) };
     let n = 2;
     let mut venv = VecEnv::new(cfg.clone(), n, 7).expect("vec env");
