@@ -3,8 +3,8 @@
 //! With one thread in rayon's pool (`RAYON_NUM_THREADS=1`, as SAC runs and the benchmark's jobs
 //! set it) the envs are stepped on the calling thread instead: a one-thread pool only hands the
 //! work to its own thread while the caller waits, and waking that thread after the caller did
-//! something else (a policy's forward pass, a learned reward) took 1-3 ms a step on a loaded
-//! 2-core machine, several times the physics of four envs. Each env is independent, so the
+//! something else (a policy's forward pass, a learned reward) took up to 4 ms a step on a
+//! loaded 2-core machine, several times the physics of four envs (`virl/README.md`). Each env is independent, so the
 //! results are the same either way.
 
 use crate::config::EnvConfig;
