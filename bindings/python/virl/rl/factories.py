@@ -131,18 +131,22 @@ def make_environment(cfg: Config) -> tuple[TransformedEnv, TransformedEnv]:
     return train_env, eval_env
 
 
+def _vec_env(env: EnvBase) -> Any:
+    """The ``SweepToGoalVecEnv`` behind TorchRL's wrapper and transforms."""
+    base = env.base_env if isinstance(env, TransformedEnv) else env
+    return base._env.unwrapped  # type: ignore[union-attr]
+
+
 def max_episode_steps(env: EnvBase) -> int:
     """Episode length, from the native spec behind the wrappers."""
-    base = env.base_env if isinstance(env, TransformedEnv) else env
-    return int(base._env.unwrapped.max_episode_steps)  # type: ignore[union-attr]
+    return int(_vec_env(env).max_episode_steps)
 
 
 def step_timings(env: EnvBase) -> dict[str, float]:
     """Seconds the native vector env behind the wrappers spent in its steps since it was made:
     ``env_step_s`` (the simulator), ``reward_render_s`` and ``reward_model_s`` (the learned
     reward's frames and model; 0 with the env's reward), ``steps`` (batched step calls)."""
-    base = env.base_env if isinstance(env, TransformedEnv) else env
-    return dict(base._env.unwrapped.native.step_timings())  # type: ignore[union-attr]
+    return dict(_vec_env(env).native.step_timings())
 
 
 # ====================================================================
