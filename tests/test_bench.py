@@ -61,6 +61,24 @@ def test_a_quality_cell_tells_not_applicable_left_out_and_not_run_apart() -> Non
     assert quality_cell([], in_task=False) == "—"
 
 
+def test_a_row_keeps_its_colour_on_panels_that_lack_other_rows_and_its_label_says_the_seed_range() -> None:
+    from virl.bench.report import row_styles
+
+    run = [[5000.0, 0.1], [10000.0, 0.2]]
+    curves = {
+        "long_stick": {"virl": [run] * 3, "xirl": [run] * 3, "env": [run] * 3},
+        # the second panel lacks xirl and has fewer virl seeds; a run without evaluations is no line
+        "medium_stick": {"virl": [run] * 2, "env": [run] * 3, "tcn": [[]]},
+    }
+    styles = row_styles(curves)
+    # one entry per row over both panels, references last, each with its own colour
+    assert list(styles) == ["virl", "xirl", "env"]
+    assert sorted(i for i, _ in styles.values()) == [0, 1, 2]
+    assert styles["virl"][1] == "virl (n=2-3)"
+    assert styles["xirl"][1] == "xirl (n=3)"
+    assert styles["env"][1] == "env reward (dense) (n=3)"
+
+
 def test_final_scores_say_not_applicable_only_where_the_method_cannot_take_the_count(tmp_path: Path) -> None:
     from virl.bench.report import write_report
 

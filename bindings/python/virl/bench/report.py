@@ -114,11 +114,35 @@ def _panel_key(cell: dict[str, Any]) -> str:
     return cell["task"] if p == 0 else f"{cell['task']}-p{p:g}"
 
 
+def _row_order(row: str) -> tuple[bool, str]:
+    return (row in REFERENCES, row)
+
+
+def row_styles(curves: dict[str, dict[str, list[list[list[float]]]]]) -> dict[str, tuple[int, str]]:
+    """Each row's ``(colour index, legend label)`` over all of a figure's panels: one colour per row
+    whichever panels have it (a colour cycle per panel would give a row another row's colour
+    where a panel lacks some rows), and its seed count, or their range where panels differ."""
+    counts: dict[str, list[int]] = defaultdict(list)
+    for rows in curves.values():
+        for row, runs in rows.items():
+            if runs and min(len(r) for r in runs) > 0:
+                counts[row].append(len(runs))
+    ordered = sorted(counts, key=_row_order)
+    styles = {}
+    for i, row in enumerate(ordered):
+        lo, hi = min(counts[row]), max(counts[row])
+        name = {"env": "env reward (dense)", "sparse": "env reward (sparse)"}.get(row, row)
+        n = f"n={lo}" if lo == hi else f"n={lo}-{hi}"
+        styles[row] = (i, f"{name} ({n})")
+    return styles
+
+
 def _plot(
     path: Path, title: str, curves: dict[str, dict[str, list[list[list[float]]]]], randoms: dict[str, float]
 ) -> bool:
     """One panel per embodiment: mean +- std over seeds (truncated to the shortest run), one
-    line per row; references dashed, random dotted."""
+    line per row in the same colour on every panel; references dashed, random dotted; one
+    legend for the figure."""
     try:
         import matplotlib
 
@@ -126,31 +150,36 @@ def _plot(
         import matplotlib.pyplot as plt
     except ImportError:
         return False
+    styles = row_styles(curves)
+    cmap = plt.get_cmap("tab10" if len(styles) <= 10 else "tab20")
     embs = sorted(curves)
     fig, axes = plt.subplots(
         1, len(embs), figsize=(max(6.4, 4.2 * len(embs)), 4.4), squeeze=False, sharey=True
     )
+    legend: dict[str, Any] = {}
     for ax, emb in zip(axes[0], embs, strict=True):
-        for row, runs in sorted(curves[emb].items(), key=lambda kv: (kv[0] in REFERENCES, kv[0])):
-            n = min(len(r) for r in runs)
-            if n == 0:
+        for row, runs in sorted(curves[emb].items(), key=lambda kv: _row_order(kv[0])):
+            if row not in styles or min(len(r) for r in runs) == 0:
                 continue
+            n = min(len(r) for r in runs)
             steps = [runs[0][i][0] / 1000 for i in range(n)]
             mean = [statistics.fmean(r[i][1] for r in runs) for i in range(n)]
             std = [statistics.pstdev([r[i][1] for r in runs]) if len(runs) > 1 else 0.0 for i in range(n)]
-            style = {"ls": "--"} if row in ("env", "sparse") else {}
-            label = {"env": "env reward (dense)", "sparse": "env reward (sparse)"}.get(row, row)
-            (line,) = ax.plot(steps, mean, marker="o", ms=3, label=f"{label} (n={len(runs)})", **style)
+            color = cmap(styles[row][0])
+            ls = "--" if row in ("env", "sparse") else "-"
+            (line,) = ax.plot(steps, mean, marker="o", ms=3, color=color, ls=ls)
+            legend.setdefault(row, line)
             low = [m - s for m, s in zip(mean, std, strict=True)]
             high = [m + s for m, s in zip(mean, std, strict=True)]
-            ax.fill_between(steps, low, high, color=line.get_color(), alpha=0.15)
+            ax.fill_between(steps, low, high, color=color, alpha=0.15)
         if emb in randoms:
-            ax.axhline(randoms[emb], color="gray", ls=":", label="random policy")
+            legend["random"] = ax.axhline(randoms[emb], color="gray", ls=":")
         ax.set(title=f"held out: {emb}", xlabel="env steps (thousands)", ylim=(-0.02, 1.02))
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("eval score")
-    handles, labels = axes[0][0].get_legend_handles_labels()
-    fig.legend(handles, labels, fontsize=7, loc="lower center", ncol=4, frameon=False)
+    rows = [r for r in styles if r in legend] + (["random"] if "random" in legend else [])
+    labels = [styles[r][1] if r in styles else "random policy" for r in rows]
+    fig.legend([legend[r] for r in rows], labels, fontsize=7, loc="lower center", ncol=4, frameon=False)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout(rect=(0, 0.14, 1, 1))
     with atomic_path(path) as tmp:
