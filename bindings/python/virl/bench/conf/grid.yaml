@@ -81,12 +81,13 @@ budgets:
     quality: {max_videos: null, partial_progress_layouts: 20, random_rollouts: 10, expert_rollouts: 10}
     sac:
       preset: cpu
-      # Where the cpu preset's env-reward reference (LayerNorm critics) first passes 0.5 (seed 0,
-      # 3 debris): long stick 0.89 at 5k and 1.00 at 30k (seeds 0-2: 1.00 / 1.00 / 0.99); medium
-      # stick 0.52 at 30k, 0.61 at 60k (the bench's own run of seed 0 with today's code, eval every
-      # 5k: 0.51 at 60k); gripper 0.54 at 60k, 0.83 at 200k; short stick 0.51 at 200k
-      # (examples/sac/README.md).
-      total_steps: {gripper: 200000, short_stick: 200000, medium_stick: 60000, long_stick: 30000}
+      # Where the cpu preset's env-reward reference (LayerNorm critics, 3 debris) is past 0.5 with
+      # some margin, from the three-seed runs in examples/sac/results: long stick 0.89 at 5k and
+      # 1.00 / 1.00 / 0.99 at 30k; medium stick, mean of seeds 0-2, 0.51 at 30k and 0.59 at 60k
+      # (the bench's own three seeds: 0.59 at 60k); gripper 0.40 at 60k, 0.53 at 80k, 0.55 at 100k
+      # (0.64 / 0.44 / 0.58), 0.80 at 200k; the short stick stays below (0.47 at 200k), so its
+      # 200k only bounds the cost of a grid that names it.
+      total_steps: {gripper: 100000, short_stick: 200000, medium_stick: 60000, long_stick: 30000}
       overrides:
         eval: {every: 5000}
         logger: {tensorboard: false, progress: false}
