@@ -125,7 +125,7 @@ def row_styles(curves: dict[str, dict[str, list[list[list[float]]]]]) -> dict[st
     counts: dict[str, list[int]] = defaultdict(list)
     for rows in curves.values():
         for row, runs in rows.items():
-            if runs and min(len(r) for r in runs) > 0:
+            if min((len(r) for r in runs), default=0) > 0:
                 counts[row].append(len(runs))
     ordered = sorted(counts, key=_row_order)
     styles = {}
@@ -159,9 +159,9 @@ def _plot(
     legend: dict[str, Any] = {}
     for ax, emb in zip(axes[0], embs, strict=True):
         for row, runs in sorted(curves[emb].items(), key=lambda kv: _row_order(kv[0])):
-            if row not in styles or min(len(r) for r in runs) == 0:
+            n = min((len(r) for r in runs), default=0)
+            if n == 0:
                 continue
-            n = min(len(r) for r in runs)
             steps = [runs[0][i][0] / 1000 for i in range(n)]
             mean = [statistics.fmean(r[i][1] for r in runs) for i in range(n)]
             std = [statistics.pstdev([r[i][1] for r in runs]) if len(runs) > 1 else 0.0 for i in range(n)]
