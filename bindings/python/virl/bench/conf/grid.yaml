@@ -85,8 +85,10 @@ budgets:
       # some margin, from the three-seed runs in examples/sac/results: long stick 0.89 at 5k and
       # 1.00 / 1.00 / 0.99 at 30k; medium stick, mean of seeds 0-2, 0.51 at 30k and 0.59 at 60k
       # (the bench's own three seeds: 0.59 at 60k); gripper 0.40 at 60k, 0.53 at 80k, 0.55 at 100k
-      # (0.64 / 0.44 / 0.58), 0.80 at 200k; the short stick stays below (0.47 at 200k), so its
-      # 200k only bounds the cost of a grid that names it.
+      # (0.64 / 0.44 / 0.58), 0.80 at 200k, but the bench's own three seeds end at 0.48 at 100k
+      # (0.44 / 0.44 / 0.55), so this budget does not judge the gripper; the short stick stays
+      # below too (the bench's seeds: 0.40 at 200k), so its 200k only bounds the cost of a grid
+      # that names it.
       total_steps: {gripper: 100000, short_stick: 200000, medium_stick: 60000, long_stick: 30000}
       overrides:
         eval: {every: 5000}
