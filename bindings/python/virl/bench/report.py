@@ -118,6 +118,12 @@ def _row_order(row: str) -> tuple[bool, str]:
     return (row in REFERENCES, row)
 
 
+def _common_points(runs: list[list[list[float]]]) -> int:
+    """How many evaluations every run of a panel's row has (0 without runs): what its line draws,
+    and the one condition for a row to be drawn and counted in the legend."""
+    return min((len(r) for r in runs), default=0)
+
+
 def row_styles(curves: dict[str, dict[str, list[list[list[float]]]]]) -> dict[str, tuple[int, str]]:
     """Each row's ``(colour index, legend label)`` over all of a figure's panels: one colour per row
     whichever panels have it (a colour cycle per panel would give a row another row's colour
@@ -125,7 +131,7 @@ def row_styles(curves: dict[str, dict[str, list[list[list[float]]]]]) -> dict[st
     counts: dict[str, list[int]] = defaultdict(list)
     for rows in curves.values():
         for row, runs in rows.items():
-            if min((len(r) for r in runs), default=0) > 0:
+            if _common_points(runs) > 0:
                 counts[row].append(len(runs))
     ordered = sorted(counts, key=_row_order)
     styles = {}
@@ -159,7 +165,7 @@ def _plot(
     legend: dict[str, Any] = {}
     for ax, emb in zip(axes[0], embs, strict=True):
         for row, runs in sorted(curves[emb].items(), key=lambda kv: _row_order(kv[0])):
-            n = min((len(r) for r in runs), default=0)
+            n = _common_points(runs)
             if n == 0:
                 continue
             steps = [runs[0][i][0] / 1000 for i in range(n)]
