@@ -112,18 +112,39 @@ def test_learned_reward_run_random_baseline_and_plot(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert 0.0 <= json.loads(rnd.read_text())["eval_score_mean"] <= 1.0
     png = tmp_path / "curve.png"
-    plot = [str(here / "plot_runs.py"), "--run", f"virl={out}", "--random", str(rnd), "--out", str(png)]
-    proc = subprocess.run([sys.executable, *plot], capture_output=True, text=True, timeout=120, check=False)
+
+    def plot_runs(*args: str) -> subprocess.CompletedProcess[str]:
+        cmd = [sys.executable, str(here / "plot_runs.py"), *args, "--out", str(png)]
+        return subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=False)
+
+    proc = plot_runs("--run", f"virl={out}", "--random", str(rnd))
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "| virl | 1 | 96 |" in proc.stdout
-    # A run stopped before its end (no results.json) is plotted from its metrics.csv.
-    stopped = tmp_path / "stopped"
-    stopped.mkdir()
-    (stopped / "metrics.csv").write_text("env_steps,wall_s,eval_score_mean\n48,3.0,0.25\n96,6.0,0.5\n")
-    plot = [str(here / "plot_runs.py"), "--run", f"stopped={stopped}", "--out", str(png)]
-    proc = subprocess.run([sys.executable, *plot], capture_output=True, text=True, timeout=120, check=False)
+
+    def stopped_run(name: str, evals: str) -> Path:
+        """A run stopped before its end: a metrics.csv and no results.json."""
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "metrics.csv").write_text("env_steps,wall_s,eval_score_mean\n" + evals)
+        return tmp_path / name
+
+    # A stopped run is plotted from its metrics.csv.
+    stopped = stopped_run("stopped", "48,3.0,0.25\n96,6.0,0.5\n")
+    proc = plot_runs("--run", f"stopped={stopped}")
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "| stopped | 1 | 96 | 0.500 +- 0.000 | 0.500 | 0.1 | 16 |" in proc.stdout
+    # Runs that stopped at different points say so in the env steps column.
+    early = stopped_run("early", "48,3.0,0.25\n")
+    proc = plot_runs("--run", f"mixed={stopped},{early}")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "| mixed | 2 | 48-96 | 0.375 +- 0.125 |" in proc.stdout
+    # The results kept in the repository are runs too: the gripper's env-reward reference, whose
+    # final scores are 0.82667 / 0.6 / 0.96 (mean 0.796, population std 0.149).
+    kept = [str(here / "results" / f"env-gripper-3debris-cpu-ln-seed{s}.json") for s in range(3)]
+    proc = plot_runs("--run", "env=" + ",".join(kept))
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "| env | 3 | 200000 | 0.796 +- 0.149 | 0.858 |" in proc.stdout
+    proc = plot_runs("--run", f"x={tmp_path / 'nope.json'}")
+    assert proc.returncode != 0 and "nope.json: no such results file" in proc.stderr
     pytest.importorskip("matplotlib")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

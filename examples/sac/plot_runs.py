@@ -4,7 +4,8 @@ policy as a line: a PNG plot and a markdown table.
     python examples/sac/plot_runs.py --run "VIRL reward=runs/virl-s0,runs/virl-s1,runs/virl-s2" \\
         --run "env reward=runs/env-s0" --random runs/random.json --out runs/eval_score.png
 
-Each run folder holds the ``results.json`` that ``train_sac.py`` writes.
+Each run folder holds the ``results.json`` that ``train_sac.py`` writes. A run may also be one
+of the results kept in ``examples/sac/results``: ``--run "env=examples/sac/results/NAME.json"``.
 """
 
 from __future__ import annotations
@@ -21,13 +22,20 @@ from virl.atomic_write import atomic_path
 
 
 def load_group(spec: str) -> tuple[str, list[dict[str, Any]]]:
-    """``"label=dir1,dir2"`` -> (label, results of each dir)."""
+    """``"label=run1,run2"`` -> (label, results of each run). A run is a run folder (its
+    ``results.json`` and ``metrics.csv``) or a results file kept in ``examples/sac/results``
+    (``NAME.json``, with ``NAME.csv`` beside it for the curve against wall time)."""
     if "=" not in spec:
-        raise SystemExit(f"--run {spec!r}: expected LABEL=DIR[,DIR...]")
+        raise SystemExit(f"--run {spec!r}: expected LABEL=RUN[,RUN...]")
     label, dirs = spec.split("=", 1)
     runs = []
     for d in dirs.split(","):
-        path, metrics = Path(d) / "results.json", Path(d) / "metrics.csv"
+        if d.endswith(".json"):
+            if not Path(d).is_file():
+                raise SystemExit(f"{d}: no such results file")
+            path, metrics = Path(d), Path(d).with_suffix(".csv")
+        else:
+            path, metrics = Path(d) / "results.json", Path(d) / "metrics.csv"
         rows: list[dict[str, str]] = []
         if metrics.is_file():
             with metrics.open(newline="") as f:
@@ -73,8 +81,10 @@ def table(groups: list[tuple[str, list[dict[str, Any]]]], random: dict[str, Any]
         best = np.array([r["best_eval_score"] for r in runs])
         wall = np.mean([r["wall_s"] for r in runs]) / 60
         sps = np.mean([r["env_steps_per_s"] for r in runs])
+        lo, hi = min(r["env_steps"] for r in runs), max(r["env_steps"] for r in runs)
+        steps = f"{lo}" if lo == hi else f"{lo}-{hi}"  # runs stopped at different points
         rows.append(
-            f"| {label} | {len(runs)} | {runs[0]['env_steps']} | {final.mean():.3f} +- {final.std():.3f} "
+            f"| {label} | {len(runs)} | {steps} | {final.mean():.3f} +- {final.std():.3f} "
             f"| {best.mean():.3f} | {wall:.1f} | {sps:.0f} |"
         )
     if random is not None:
@@ -136,9 +146,10 @@ def plot(
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--run", action="append", required=True, help="LABEL=DIR[,DIR...] (repeatable)")
+    runs_help = "LABEL=RUN[,RUN...] (repeatable): run folders or results .json files"
+    p.add_argument("--run", action="append", required=True, help=runs_help)
     p.add_argument("--random", type=Path, help="random_baseline.py's JSON")
-    p.add_argument("--paper", help="DIR[,DIR...] of paper-preset runs, drawn dotted")
+    p.add_argument("--paper", help="RUN[,RUN...] of paper-preset runs, drawn dotted")
     p.add_argument("--out", type=Path, required=True, help="PNG to write")
     p.add_argument("--title", default="SAC on Sweep-to-Goal")
     args = p.parse_args()
