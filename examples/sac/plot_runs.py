@@ -27,9 +27,9 @@ def load_group(spec: str) -> tuple[str, list[dict[str, Any]]]:
     (``NAME.json``, with ``NAME.csv`` beside it for the curve against wall time)."""
     if "=" not in spec:
         raise SystemExit(f"--run {spec!r}: expected LABEL=RUN[,RUN...]")
-    label, dirs = spec.split("=", 1)
+    label, names = spec.split("=", 1)
     runs = []
-    for d in dirs.split(","):
+    for d in names.split(","):  # a run folder or a kept results .json
         if d.endswith(".json"):
             if not Path(d).is_file():
                 raise SystemExit(f"{d}: no such results file")
