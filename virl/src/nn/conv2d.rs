@@ -1266,7 +1266,11 @@ mod tests {
             // the values and gradients of the view path (candle's own ops)
             let y = conv.forward_with(x.as_tensor(), false).unwrap();
             let v = conv.forward_with(x.as_tensor(), true).unwrap();
-            assert!(max_diff(&y, &v) < 1e-4);
+            // relative to the largest value: candle's own product splits the inner dimension
+            // (1,584 for 176 channels) by the machine's L1, virl's in blocks of at most 512
+            // (`MATMUL_K_BLOCK`)
+            let scale = v.abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+            assert!(max_diff(&y, &v) < 4e-6 * scale.max(1.0), "{n}x{c} k{k} s{s}: {} of {scale}", max_diff(&y, &v));
             let gy = (&y * &r).unwrap().sum_all().unwrap().backward().unwrap();
             let gv = (&v * &r).unwrap().sum_all().unwrap().backward().unwrap();
             for var in &vars {

@@ -357,6 +357,25 @@ pub(crate) fn matmul(
     matmul_into(m, n, k, a, b, c, false);
 }
 
+/// The longest inner dimension handed to one `gemm` call.
+///
+/// `gemm` splits a product's inner dimension into blocks whose length it derives from the L1
+/// cache that CPUID reports (at least 512: 512 on a 32 KiB 8-way L1, 1,024 on a 48 KiB 12-way
+/// one), and each block's partial sums are added to the output in turn, so the same product
+/// rounds differently on machines with different caches. [`matmul_into`] makes the split
+/// itself, by the inner dimension alone, into blocks of at most this length, which `gemm` then
+/// never splits again: the same bits on every machine (and the split `gemm` makes on a 32 KiB
+/// 8-way L1, so results recorded on such machines stay as they were).
+pub(crate) const MATMUL_K_BLOCK: usize = 512;
+
+/// The blocks of an inner dimension `k` that [`matmul_into`] hands to `gemm`: `ceil(k / 512)`
+/// blocks of equal length (the last shorter), as `(start, len)`.
+pub(crate) fn matmul_k_blocks(k: usize) -> impl Iterator<Item = (usize, usize)> {
+    let blocks = k.div_ceil(MATMUL_K_BLOCK).max(1);
+    let len = k.div_ceil(blocks);
+    (0..blocks).map(move |b| (b * len, len.min(k - b * len)))
+}
+
 /// [`matmul`], adding the product to `c` (`c += a @ b`) when `accumulate` is set.
 pub(crate) fn matmul_into(
     m: usize,
@@ -375,31 +394,35 @@ pub(crate) fn matmul_into(
     );
     let threads = product_threads();
     let parallelism = if threads > 1 { gemm::Parallelism::Rayon(threads) } else { gemm::Parallelism::None };
-    // SAFETY: every index the strides reach lies inside its buffer (checked above); `c` is
-    // read only when accumulating, within its `m * n` entries, and does not alias `a` or `b`
-    // (a `&mut` borrow).
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            c.as_mut_ptr(),
-            1,
-            n as isize,
-            accumulate,
-            a.0.as_ptr(),
-            a.2 as isize,
-            a.1 as isize,
-            b.0.as_ptr(),
-            b.2 as isize,
-            b.1 as isize,
-            if accumulate { 1.0 } else { 0.0 },
-            1.0,
-            false,
-            false,
-            false,
-            parallelism,
-        );
+    for (k0, kb) in matmul_k_blocks(k) {
+        let read_c = accumulate || k0 > 0;
+        // SAFETY: every index the strides reach lies inside its buffer (checked above; block
+        // `k0..k0 + kb` starts at column `k0` of `a` and row `k0` of `b`); `c` is read only
+        // when accumulating or after the first block, within its `m * n` entries, and does not
+        // alias `a` or `b` (a `&mut` borrow).
+        unsafe {
+            gemm::gemm(
+                m,
+                n,
+                kb,
+                c.as_mut_ptr(),
+                1,
+                n as isize,
+                read_c,
+                a.0.as_ptr().add(k0 * a.2),
+                a.2 as isize,
+                a.1 as isize,
+                b.0.as_ptr().add(k0 * b.1),
+                b.2 as isize,
+                b.1 as isize,
+                if read_c { 1.0 } else { 0.0 },
+                1.0,
+                false,
+                false,
+                false,
+                parallelism,
+            );
+        }
     }
 }
 
@@ -809,5 +832,82 @@ mod tests {
         for (a, b) in got.iter().zip(&want) {
             assert!((a - b).abs() <= 1e-5 * (1.0 + b.abs()), "{a} vs {b}");
         }
+    }
+}
+
+#[cfg(test)]
+mod matmul_tests {
+    use super::*;
+    use virl_rng::SeededRng;
+
+    /// `c (+)= a @ b` summed as [`MATMUL_K_BLOCK`] promises on every machine: the inner
+    /// dimension cut into `ceil(k / 512)` equal blocks (the last shorter), each block's products
+    /// accumulated in order by fused multiply-adds from zero, the blocks' sums added to `c` in
+    /// order. `a` is `(m, k)` with strides `(rs, cs)`, `b` row-major `(k, n)`.
+    fn reference(m: usize, n: usize, k: usize, a: (&[f32], usize, usize), b: &[f32], c: &mut [f32], accumulate: bool) {
+        let blocks = k.div_ceil(512);
+        let len = k.div_ceil(blocks);
+        for i in 0..m {
+            for j in 0..n {
+                let mut out = if accumulate { c[i * n + j] } else { 0.0 };
+                let mut k0 = 0;
+                while k0 < k {
+                    let mut acc = 0f32;
+                    for t in k0..(k0 + len).min(k) {
+                        acc = a.0[i * a.1 + t * a.2].mul_add(b[t * n + j], acc);
+                    }
+                    out = if k0 == 0 && !accumulate { acc } else { out + acc };
+                    k0 += len;
+                }
+                c[i * n + j] = out;
+            }
+        }
+    }
+
+    fn in_pool<R: Send>(threads: usize, f: impl FnOnce() -> R + Send) -> R {
+        rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap().install(f)
+    }
+
+    /// The bits of a product do not depend on the machine's caches: on a machine whose L1 lets
+    /// `gemm` take blocks of 1,024 (a 48 KiB 12-way L1: AMD Zen 5, Intel since Ice Lake) a
+    /// product with 512 < k <= 1,024 summed in one block would fail this, as it did before
+    /// `matmul_into` made the split itself. Inner dimensions of the ResNets' products: 576 and
+    /// 1,152 (3x3 kernels over 64 and 128 channels), 2,000 (a `dW` over output positions).
+    #[test]
+    fn products_sum_their_inner_dimension_in_fixed_blocks_of_at_most_512() {
+        let mut rng = SeededRng::seed(3);
+        for &(m, n, k, accumulate, transposed) in &[
+            (16usize, 64usize, 300usize, false, false),
+            (64, 48, 576, false, false),
+            (128, 28, 1152, false, false),
+            (128, 256, 1152, true, false),
+            (40, 33, 2000, true, true),
+            (147, 16, 922, false, true),
+        ] {
+            let a: Vec<f32> = (0..m * k).map(|_| rng.uniform(-0.5, 0.5)).collect();
+            let b: Vec<f32> = (0..k * n).map(|_| rng.uniform(-0.5, 0.5)).collect();
+            let c0: Vec<f32> = (0..m * n).map(|_| rng.uniform(-1.0, 1.0)).collect();
+            // `a` as (m, k): row-major, or the transpose of a row-major (k, m)
+            let (rs, cs) = if transposed { (1, m) } else { (k, 1) };
+            let mut want = c0.clone();
+            reference(m, n, k, (&a, rs, cs), &b, &mut want, accumulate);
+            for threads in [1, 3] {
+                let mut got = c0.clone();
+                in_pool(threads, || matmul_into(m, n, k, (&a, rs, cs), (&b, n, 1), &mut got, accumulate));
+                let differ = got.iter().zip(&want).filter(|(g, w)| g.to_bits() != w.to_bits()).count();
+                assert_eq!(
+                    differ, 0,
+                    "{m}x{n}x{k} (accumulate {accumulate}, {threads} threads): {differ} entries differ"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn k_blocks_cover_the_inner_dimension_in_order() {
+        assert_eq!(matmul_k_blocks(1).collect::<Vec<_>>(), vec![(0, 1)]);
+        assert_eq!(matmul_k_blocks(512).collect::<Vec<_>>(), vec![(0, 512)]);
+        assert_eq!(matmul_k_blocks(576).collect::<Vec<_>>(), vec![(0, 288), (288, 288)]);
+        assert_eq!(matmul_k_blocks(1153).collect::<Vec<_>>(), vec![(0, 385), (385, 385), (770, 383)]);
     }
 }
