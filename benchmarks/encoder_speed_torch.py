@@ -341,6 +341,9 @@ def main():
     out = {
         "impl": "torch",
         "torch": torch.__version__,
+        # the widest SIMD torch's CPU kernels use here (e.g. AVX2, AVX512): on an AVX-512 machine
+        # torch uses it and candle's gemm, built for AVX2 (virl/README.md, candle notes), does not
+        "cpu_capability": torch.backends.cpu.get_cpu_capability(),
         "preset": a.preset,
         "image_size_px": size,
         "objects": OBJECTS,

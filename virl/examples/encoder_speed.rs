@@ -18,6 +18,12 @@
 //! `--features cuda` / `metal`), `--print-config` (print the preset's `VirlConfig` JSON and exit: the
 //! model `benchmarks/encoder_speed_torch.py --config` builds).
 //!
+//! `infer.embeddings_digest` and `train.params_digest` hash the bits of the inference
+//! embeddings and of every variable after the last training step, to compare machines, thread
+//! counts and builds: a change of a single bit changes them. The same options give the same
+//! digests at any thread count and on x86-64 machines with AVX2 and FMA, except the `paper`
+//! training digest across L1 caches (virl/README.md, "The same bits on another machine").
+//!
 //! Threads: candle's CPU backend parallelises matrix products (gemm) and a few kernels (softmax,
 //! its own conv2d) over rayon's global pool with `candle_core::utils::get_num_threads()`
 //! threads: `RAYON_NUM_THREADS` when set, else the number of physical cores (the CPU affinity
@@ -57,6 +63,32 @@ fn scene(size: usize, phase: f32) -> (Vec<u8>, Vec<ObjectBox>) {
         boxes.push(ObjectBox { id: id as u32, class, bbox_xyxy_px: b });
     }
     (frame, boxes)
+}
+
+/// FNV-1a (64 bit) of the values' bits, as 16 hex digits: two runs agree on it exactly when they
+/// computed the same bits (a check of "the same numbers on any machine", not a secure hash).
+fn bits_digest<'a>(values: impl IntoIterator<Item = &'a f32>) -> String {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for v in values {
+        for byte in v.to_bits().to_le_bytes() {
+            h = (h ^ u64::from(byte)).wrapping_mul(0x0100_0000_01b3);
+        }
+    }
+    format!("{h:016x}")
+}
+
+/// The CPU's model name (Linux: `/proc/cpuinfo`) and whether it has AVX-512, which torch's
+/// kernels use and candle's gemm, built for AVX2, does not.
+fn cpu_model() -> serde_json::Value {
+    let name = std::fs::read_to_string("/proc/cpuinfo").ok().and_then(|info| {
+        info.lines()
+            .find_map(|l| l.strip_prefix("model name").map(|v| v.trim_start_matches([' ', '\t', ':']).to_string()))
+    });
+    #[cfg(target_arch = "x86_64")]
+    let avx512 = Some(std::arch::is_x86_feature_detected!("avx512f"));
+    #[cfg(not(target_arch = "x86_64"))]
+    let avx512: Option<bool> = None;
+    serde_json::json!({ "model": name, "avx512f": avx512 })
 }
 
 /// Objects per synthetic frame.
@@ -190,6 +222,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "objects": OBJECTS,
         "threads": candle_core::utils::get_num_threads(),
         "rayon_num_threads_env": std::env::var("RAYON_NUM_THREADS").ok(),
+        "cpu": cpu_model(),
         "heap_kept": heap_kept,
         "params": params,
         "encoder_params": encoder_params,
@@ -230,6 +263,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             e.sum_all()?.to_scalar::<f32>()?;
             Ok(e)
         })?;
+        let embeddings: Vec<f32> = uncached.embed_graphs(&graphs)?.flatten_all()?.to_vec1()?;
         let engine = frozen.encoder().resnet_inference()?;
         let node_images: Vec<&[f32]> =
             graphs.iter().flat_map(|g| g.node_images.chunks_exact(3 * size * size)).collect();
@@ -245,6 +279,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             "dedup_frames_per_s": round(n as f64 / dedup_s, 1),
             "graphify_s": round(graphify_s, 4),
             "graphify_frames_per_s": round(n as f64 / graphify_s, 1),
+            "embeddings_digest": bits_digest(&embeddings),
         });
         if args.plain {
             // the training path's forward (variables: every op records its inputs)
@@ -304,6 +339,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 total.push((t3 - t0).as_secs_f64());
             }
         }
+        // every variable after the last step, in name order (BatchNorm's statistics included)
+        let params_digest = {
+            let data = ckpt.varmap.data().lock().map_err(|_| "poisoned varmap")?;
+            let mut names: Vec<&String> = data.keys().collect();
+            names.sort();
+            let mut values = Vec::new();
+            for name in names {
+                values.extend(data[name].as_tensor().flatten_all()?.to_vec1::<f32>()?);
+            }
+            bits_digest(&values)
+        };
         let step_s = median(total);
         let frames = b * t;
         out["train"] = serde_json::json!({
@@ -320,6 +366,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             "optimizer_s": round(median(upd), 4),
             "graphify_s": round(graphify_s, 4),
             "loss": last_loss,
+            "params_digest": params_digest,
         });
     }
     out["peak_rss_mib"] = serde_json::json!(peak_rss_mib().map(|m| round(m, 0)));
