@@ -5,11 +5,12 @@
 //! (torch_geometric names) and `head.{weight,bias}`.
 
 use candle_core::{Module, Tensor};
-use candle_nn::{Linear, VarBuilder};
+use candle_nn::VarBuilder;
 
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, VirlError};
+use crate::nn::linear::{self, Linear};
 use crate::nn::{TransformerConv, TransformerConvConfig};
 
 /// A stack of torch_geometric `TransformerConv` layers, mean pooling and a linear projection.
@@ -79,7 +80,7 @@ impl GraphTransformer {
             layers.push(TransformerConv::new(&conv_cfg, vbl.pp(l))?);
             d = conv_cfg.out_dim();
         }
-        let head = candle_nn::linear(d, cfg.embedding_dim, vb.pp("head"))?;
+        let head = linear::linear(d, cfg.embedding_dim, vb.pp("head"))?;
         Ok(Self { layers, head })
     }
 

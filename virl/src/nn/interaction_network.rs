@@ -52,11 +52,12 @@
 //! ```
 
 use candle_core::{Module, Tensor};
-use candle_nn::{Linear, VarBuilder};
+use candle_nn::VarBuilder;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, VirlError};
 use crate::nn::graph_transformer::masked_mean;
+use crate::nn::linear::{self, Linear};
 
 /// Sizes of an [`InteractionNetwork`].
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -98,7 +99,7 @@ struct ResidualMlp {
 
 impl ResidualMlp {
     fn new(d_in: usize, d: usize, vb: VarBuilder) -> Result<Self> {
-        Ok(Self { l0: candle_nn::linear(d_in, d, vb.pp("0"))?, l1: candle_nn::linear(d, d, vb.pp("1"))? })
+        Ok(Self { l0: linear::linear(d_in, d, vb.pp("0"))?, l1: linear::linear(d, d, vb.pp("1"))? })
     }
 }
 

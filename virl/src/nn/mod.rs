@@ -10,6 +10,7 @@ mod frozen_batch_norm;
 mod graph_transformer;
 mod interaction_network;
 mod interpolate_bilinear;
+mod linear;
 mod object_decoder;
 mod parallel_tasks;
 mod resnet;

@@ -7,11 +7,12 @@
 //! the paper does not describe its decoder.
 
 use candle_core::{Module, Tensor};
-use candle_nn::{Linear, VarBuilder};
+use candle_nn::VarBuilder;
 
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, VirlError};
+use crate::nn::linear::{self, Linear};
 use crate::nn::Conv2d;
 
 /// ObjectDecoder from the graph embedding to the (downsampled) reconstruction target.
@@ -73,7 +74,7 @@ impl ObjectDecoder {
         if s == 0 {
             return Err(VirlError::config("decoder: target too small for its stages"));
         }
-        let fc = candle_nn::linear(embedding_dim, first * s * s, vb.pp("fc"))?;
+        let fc = linear::linear(embedding_dim, first * s * s, vb.pp("fc"))?;
         let vbs = vb.pp("stages");
         let mut stages = Vec::with_capacity(cfg.channels.len());
         for (k, &c_in) in cfg.channels.iter().enumerate() {

@@ -19,13 +19,14 @@
 //! ```
 
 use candle_core::{Module, Tensor, D};
-use candle_nn::{Linear, VarBuilder};
+use candle_nn::VarBuilder;
 
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, VirlError};
 use crate::nn::conv2d::with_values;
 use crate::nn::conv_affine::conv_bn_act;
+use crate::nn::linear::{self, Linear};
 use crate::nn::parallel_tasks::{map_tasks, planes_per_task, slabs};
 use crate::nn::stem::stem_forward;
 use crate::nn::Conv2d;
@@ -413,7 +414,7 @@ impl ResNet {
             layers.push(layer);
         }
         let fc = match cfg.num_classes {
-            Some(n) => Some(candle_nn::linear(c_in, n, vb.pp("fc"))?),
+            Some(n) => Some(linear::linear(c_in, n, vb.pp("fc"))?),
             None => None,
         };
         Ok(Self { conv1, bn1, layers, fc })

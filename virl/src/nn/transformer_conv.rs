@@ -18,9 +18,10 @@
 //! A node without neighbours (a one-node graph) aggregates zero, as in torch_geometric.
 
 use candle_core::{Module, Tensor, D};
-use candle_nn::{Linear, VarBuilder};
+use candle_nn::VarBuilder;
 
 use crate::error::{Result, VirlError};
+use crate::nn::linear::{self, Linear};
 
 /// Sizes of one [`TransformerConv`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -70,17 +71,17 @@ impl TransformerConv {
             return Err(VirlError::config("transformer conv sizes must be positive"));
         }
         let hc = h * c;
-        let lin_edge = candle_nn::linear_no_bias(e, hc, vb.pp("lin_edge"))?;
+        let lin_edge = linear::linear_no_bias(e, hc, vb.pp("lin_edge"))?;
         let lin_skip = if cfg.root_weight {
-            Some(candle_nn::linear(cfg.in_channels, cfg.out_dim(), vb.pp("lin_skip"))?)
+            Some(linear::linear(cfg.in_channels, cfg.out_dim(), vb.pp("lin_skip"))?)
         } else {
             None
         };
         Ok(Self {
             cfg: *cfg,
-            lin_query: candle_nn::linear(cfg.in_channels, hc, vb.pp("lin_query"))?,
-            lin_key: candle_nn::linear(cfg.in_channels, hc, vb.pp("lin_key"))?,
-            lin_value: candle_nn::linear(cfg.in_channels, hc, vb.pp("lin_value"))?,
+            lin_query: linear::linear(cfg.in_channels, hc, vb.pp("lin_query"))?,
+            lin_key: linear::linear(cfg.in_channels, hc, vb.pp("lin_key"))?,
+            lin_value: linear::linear(cfg.in_channels, hc, vb.pp("lin_value"))?,
             w_edge: lin_edge.weight().reshape((h, c, e))?,
             lin_skip,
         })
