@@ -21,8 +21,8 @@
 //! `infer.embeddings_digest` and `train.params_digest` hash the bits of the inference
 //! embeddings and of every variable after the last training step, to compare machines, thread
 //! counts and builds: a change of a single bit changes them. The same options give the same
-//! digests at any thread count and on x86-64 machines with AVX2 and FMA, except the `paper`
-//! training digest across L1 caches (virl/README.md, "The same bits on another machine").
+//! digests at any thread count and on x86-64 machines with AVX2 and FMA, whatever their L1
+//! caches (virl/README.md, "The same bits on another machine": a Zen 3 and a Zen 5 agreed).
 //!
 //! Threads: candle's CPU backend parallelises matrix products (gemm) and a few kernels (softmax,
 //! its own conv2d) over rayon's global pool with `candle_core::utils::get_num_threads()`
