@@ -17,8 +17,7 @@
 use candle_core::{Module, Tensor};
 use candle_nn::VarBuilder;
 
-use crate::nn::resnet_inference::matmul_k_blocks;
-use crate::nn::resnet_inference::MATMUL_K_BLOCK;
+use crate::nn::resnet_inference::{matmul_k_blocks, MATMUL_K_BLOCK};
 
 /// `y = x W^T + b` over the last dimension of `x`, with sums of at most 512 terms per product.
 #[derive(Debug, Clone)]
@@ -87,19 +86,18 @@ impl Module for Linear {
     fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
         let w = self.inner.weight();
         let (out_dim, in_dim) = w.dims2()?;
+        let rows = x.elem_count() / in_dim.max(1);
         // the rows are an inner dimension only of the weight gradient: without a backward pass
         // (the reward path's frozen model) they need no cut
-        let graph = x.track_op() || w.track_op();
-        let rows = if graph { x.elem_count() / in_dim.max(1) } else { 0 };
-        if rows <= MATMUL_K_BLOCK && out_dim <= MATMUL_K_BLOCK && in_dim <= MATMUL_K_BLOCK {
+        let cut_rows = (x.track_op() || w.track_op()) && rows > MATMUL_K_BLOCK;
+        if !cut_rows && out_dim <= MATMUL_K_BLOCK && in_dim <= MATMUL_K_BLOCK {
             return self.inner.forward(x);
         }
         let dims = x.dims();
         if dims.last() != Some(&in_dim) {
             candle_core::bail!("linear: input {:?}, expected a last dimension of {in_dim}", x.shape());
         }
-        let rows = x.elem_count() / in_dim;
-        let y = self.forward_blocked(&x.contiguous()?.reshape((rows, in_dim))?, graph)?;
+        let y = self.forward_blocked(&x.contiguous()?.reshape((rows, in_dim))?, cut_rows)?;
         let mut out_shape = dims.to_vec();
         *out_shape.last_mut().expect("a last dimension") = out_dim;
         let y = y.reshape(out_shape)?;
@@ -117,32 +115,16 @@ mod tests {
     use candle_nn::VarMap;
     use virl_rng::SeededRng;
 
-    fn bits(t: &Tensor) -> Vec<u32> {
-        t.flatten_all().unwrap().to_vec1::<f32>().unwrap().iter().map(|v| v.to_bits()).collect()
-    }
+    use crate::nn::test_support::{bits, blocked_fma_matmul};
 
     fn random(rng: &mut SeededRng, n: usize) -> Vec<f32> {
         (0..n).map(|_| rng.uniform(-0.5, 0.5)).collect()
     }
 
-    /// `a (m, k) @ b (k, n)` (row-major), each output's inner dimension cut into `ceil(k/512)`
-    /// equal blocks summed from zero by fused multiply-adds, the blocks' sums added in order.
+    /// `a (m, k) @ b (k, n)`, both row-major, summed as [`blocked_fma_matmul`] sums.
     fn reference(a: &[f32], b: &[f32], m: usize, k: usize, n: usize) -> Vec<f32> {
-        let len = k.div_ceil(k.div_ceil(512));
         let mut c = vec![0f32; m * n];
-        for i in 0..m {
-            for j in 0..n {
-                let mut out = 0f32;
-                for k0 in (0..k).step_by(len) {
-                    let mut acc = 0f32;
-                    for t in k0..(k0 + len).min(k) {
-                        acc = a[i * k + t].mul_add(b[t * n + j], acc);
-                    }
-                    out = if k0 == 0 { acc } else { out + acc };
-                }
-                c[i * n + j] = out;
-            }
-        }
+        blocked_fma_matmul(m, n, k, (a, k, 1), b, &mut c, false);
         c
     }
 

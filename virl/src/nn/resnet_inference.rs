@@ -838,31 +838,8 @@ mod tests {
 #[cfg(test)]
 mod matmul_tests {
     use super::*;
+    use crate::nn::test_support::blocked_fma_matmul as reference;
     use virl_rng::SeededRng;
-
-    /// `c (+)= a @ b` summed as [`MATMUL_K_BLOCK`] promises on every machine: the inner
-    /// dimension cut into `ceil(k / 512)` equal blocks (the last shorter), each block's products
-    /// accumulated in order by fused multiply-adds from zero, the blocks' sums added to `c` in
-    /// order. `a` is `(m, k)` with strides `(rs, cs)`, `b` row-major `(k, n)`.
-    fn reference(m: usize, n: usize, k: usize, a: (&[f32], usize, usize), b: &[f32], c: &mut [f32], accumulate: bool) {
-        let blocks = k.div_ceil(512);
-        let len = k.div_ceil(blocks);
-        for i in 0..m {
-            for j in 0..n {
-                let mut out = if accumulate { c[i * n + j] } else { 0.0 };
-                let mut k0 = 0;
-                while k0 < k {
-                    let mut acc = 0f32;
-                    for t in k0..(k0 + len).min(k) {
-                        acc = a.0[i * a.1 + t * a.2].mul_add(b[t * n + j], acc);
-                    }
-                    out = if k0 == 0 && !accumulate { acc } else { out + acc };
-                    k0 += len;
-                }
-                c[i * n + j] = out;
-            }
-        }
-    }
 
     fn in_pool<R: Send>(threads: usize, f: impl FnOnce() -> R + Send) -> R {
         rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap().install(f)

@@ -32,3 +32,33 @@ pub(crate) fn move_batch_norm(vm: &VarMap, prefix: &str, channels: usize, dev: &
         }
     }
 }
+
+/// `c (+)= a @ b` summed as `matmul_into` promises on every machine: the inner dimension cut
+/// into `ceil(k / 512)` equal blocks (the last shorter), each block's products accumulated in
+/// order by fused multiply-adds from zero, the blocks' sums added to `c` in order (to zero when
+/// not `accumulate`). `a` is `(m, k)` with strides `(rs, cs)`, `b` row-major `(k, n)`.
+pub(crate) fn blocked_fma_matmul(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: (&[f32], usize, usize),
+    b: &[f32],
+    c: &mut [f32],
+    accumulate: bool,
+) {
+    let blocks = k.div_ceil(512);
+    let len = k.div_ceil(blocks);
+    for i in 0..m {
+        for j in 0..n {
+            let mut out = if accumulate { c[i * n + j] } else { 0.0 };
+            for k0 in (0..k).step_by(len) {
+                let mut acc = 0f32;
+                for t in k0..(k0 + len).min(k) {
+                    acc = a.0[i * a.1 + t * a.2].mul_add(b[t * n + j], acc);
+                }
+                out = if k0 == 0 && !accumulate { acc } else { out + acc };
+            }
+            c[i * n + j] = out;
+        }
+    }
+}
