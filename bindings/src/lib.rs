@@ -23,6 +23,8 @@ fn names<T: Copy>(all: &[T], name: fn(T) -> &'static str) -> Vec<&'static str> {
 
 #[pymodule]
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    // before any candle op: its elementwise workers park when idle (virl::park_idle_candle_workers)
+    virl::park_idle_candle_workers();
     m.add_class::<config::PyEnvConfig>()?;
     m.add_class::<config::PyEnvSpec>()?;
     m.add_class::<env::PyEnv>()?;

@@ -187,6 +187,7 @@ fn round(v: f64, digits: i32) -> f64 {
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     // as the `virl` tool does (benchmarks/encoder_speed_torch.py sets the same for torch)
     let heap_kept = virl::keep_freed_heap_memory();
+    let candle_spin_limit = virl::park_idle_candle_workers();
     let args = parse_args()?;
     let preset: Preset = args.preset.parse()?;
     let cfg = VirlConfig::preset(preset);
@@ -224,6 +225,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "rayon_num_threads_env": std::env::var("RAYON_NUM_THREADS").ok(),
         "cpu": cpu_model(),
         "heap_kept": heap_kept,
+        "candle_spin_limit": candle_spin_limit,
         "params": params,
         "encoder_params": encoder_params,
         "buffers": buffers,

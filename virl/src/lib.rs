@@ -51,6 +51,7 @@
 //! [candle]: https://crates.io/crates/candle-core
 #![warn(missing_docs)]
 mod atomic_write;
+mod candle_workers;
 pub mod data;
 pub mod detection;
 mod device;
@@ -65,6 +66,7 @@ pub mod objectives;
 pub mod reward;
 pub mod training;
 
+pub use candle_workers::{park_idle_candle_workers, PARKED_SPIN_LIMIT, SPIN_LIMIT_VAR};
 #[cfg(feature = "envs")]
 pub use data::{demo_dataset, load_videos, VideoFilter};
 pub use data::{frame_resize, name_key, ObjectBox, ObjectClass, TrainVideo};

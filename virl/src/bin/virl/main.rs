@@ -140,6 +140,8 @@ fn run(cli: Cli) -> Result<String> {
 fn main() -> ExitCode {
     // freed tensors stay in the heap for the next training step (no result changes)
     virl::keep_freed_heap_memory();
+    // candle's elementwise workers sleep when idle instead of spinning (no result changes)
+    virl::park_idle_candle_workers();
     match run(Cli::parse()) {
         Ok(line) => {
             println!("{line}");
