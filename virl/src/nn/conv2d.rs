@@ -368,28 +368,35 @@ fn transpose_into(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) {
 
 /// The groups' `(dW^T (k*k*c, o), db)` of a convolution's backward pass added in group order
 /// (zeros when there is no group), and `dW` in the kernel's layout `(o, c, k, k)`.
-fn sum_group_grads(sums: &[(Vec<f32>, Vec<f32>)], o: usize, c: usize, k: usize) -> (Vec<f32>, Vec<f32>) {
+fn sum_group_grads(sums: Vec<(Vec<f32>, Vec<f32>)>, o: usize, c: usize, k: usize) -> (Vec<f32>, Vec<f32>) {
     let kk = k * k * c;
-    let Some(((mut dw_t, mut db), rest)) = sums.split_first().map(|(first, rest)| (first.clone(), rest)) else {
+    let mut groups = sums.into_iter();
+    let Some((mut dw_t, mut db)) = groups.next() else {
         return (vec![0f32; o * kk], vec![0f32; o]);
     };
+    let rest: Vec<_> = groups.collect();
     // each entry summed over the groups in group order; ranges of entries in parallel
     map_tasks(slabs(&mut dw_t, 1, 1 << 14), |(i0, slab)| {
-        for (dw_g, _) in rest {
+        for (dw_g, _) in &rest {
             slab.iter_mut().zip(&dw_g[i0..]).for_each(|(a, b)| *a += b);
         }
     });
-    for (_, db_g) in rest {
+    for (_, db_g) in &rest {
         db.iter_mut().zip(db_g).for_each(|(a, b)| *a += b);
     }
-    let mut dw = vec![0f32; o * kk];
-    for oc in 0..o {
-        for ci in 0..c {
-            for t in 0..k * k {
-                dw[(oc * c + ci) * k * k + t] = dw_t[(t * c + ci) * o + oc];
+    // (k*k*c, o) -> (o, c, k, k), output channels in parallel
+    let mut dw = Vec::with_capacity(o * kk);
+    map_tasks(slabs(&mut dw.spare_capacity_mut()[..o * kk], kk, ((1 << 14) / kk.max(1)).max(1)), |(oc0, slab)| {
+        for (oc, row) in (oc0..).zip(slab.chunks_mut(kk.max(1))) {
+            for (ci, taps) in row.chunks_mut((k * k).max(1)).enumerate() {
+                for (t, d) in taps.iter_mut().enumerate() {
+                    d.write(dw_t[(t * c + ci) * o + oc]);
+                }
             }
         }
-    }
+    });
+    // SAFETY: the slabs cover the first `o * kk` entries, each written once above.
+    unsafe { dw.set_len(o * kk) };
     (dw, db)
 }
 
@@ -610,7 +617,7 @@ impl WindowedConvOp {
                 })
             })
         })??;
-        let (dw, db) = sum_group_grads(&sums, o, c, k);
+        let (dw, db) = sum_group_grads(sums, o, c, k);
         let dev = x.device();
         Ok((Tensor::from_vec(dw, w.dims(), dev)?, Tensor::from_vec(db, o, dev)?))
     }
@@ -908,7 +915,7 @@ impl ConvOp {
             // zeroed its slab whole before writing into it.
             unsafe { dx.set_len(g.n * plane) };
         }
-        let (dw, db) = sum_group_grads(&sums, o, c, k);
+        let (dw, db) = sum_group_grads(sums, o, c, k);
         let dev = x.device();
         let dx = if want_dx { Some(Tensor::from_vec(dx, (g.n, g.c, g.h, g.w), dev)?) } else { None };
         let db = if with_bias { Some(Tensor::from_vec(db, o, dev)?) } else { None };

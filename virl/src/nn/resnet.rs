@@ -27,7 +27,7 @@ use crate::error::{Result, VirlError};
 use crate::nn::conv2d::with_values;
 use crate::nn::conv_affine::conv_bn_act;
 use crate::nn::linear::{self, Linear};
-use crate::nn::parallel_tasks::{map_tasks, planes_per_task, slabs};
+use crate::nn::parallel_tasks::{init_slab, map_tasks, planes_per_task, slabs};
 use crate::nn::stem::stem_forward;
 use crate::nn::Conv2d;
 use crate::nn::FrozenBatchNorm2d;
@@ -328,13 +328,18 @@ impl candle_core::CustomOp1 for MaxPool3x3S2P1 {
 /// of planes in parallel.
 pub(crate) fn pool_scatter(argmax: &[u32], g: &[f32], n_c: usize, h: usize, w: usize) -> Vec<f32> {
     let (hw, ohw) = (h * w, pool_out(h) * pool_out(w));
-    let mut gx = vec![0f32; n_c * hw];
-    map_tasks(slabs(&mut gx, hw, planes_per_task(hw)), |(p0, slab)| {
+    // each task zeroes its own planes (a zeroed allocation was one serial memset of the whole
+    // map: the stem's is 10 MB at the `small` preset)
+    let mut gx = Vec::with_capacity(n_c * hw);
+    map_tasks(slabs(&mut gx.spare_capacity_mut()[..n_c * hw], hw, planes_per_task(hw)), |(p0, slab)| {
         let outs = p0 * ohw..(p0 * ohw + slab.len() / hw * ohw);
+        let slab = init_slab(slab, hw, |_| 0.0);
         for (&i, &gv) in argmax[outs.clone()].iter().zip(&g[outs]) {
             slab[i as usize - p0 * hw] += gv;
         }
     });
+    // SAFETY: the slabs cover the first `n_c * hw` entries, each zeroed whole by its task.
+    unsafe { gx.set_len(n_c * hw) };
     gx
 }
 

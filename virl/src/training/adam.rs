@@ -17,7 +17,10 @@ use candle_core::{Tensor, Var};
 use candle_nn::VarMap;
 
 use crate::error::{Result, VirlError};
-use crate::nn::with_values;
+use crate::nn::{map_tasks, with_values};
+
+/// Entries of a parameter one task of the fused CPU update takes ([`fused_update`]).
+const ADAM_TASK_ENTRIES: usize = 1 << 14;
 
 /// Adam's hyper-parameters (torch's defaults but for `lr` and `weight_decay`).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -182,24 +185,44 @@ fn fused_update(
     if [grad, m, v].iter().any(|t| t.elem_count() != n) {
         return Err(VirlError::input("adam: a gradient or moment of another size than its parameter"));
     }
-    let (mut th_new, mut m_new, mut v_new) = (vec![0f32; n], vec![0f32; n], vec![0f32; n]);
+    let (mut th_new, mut m_new, mut v_new) = (Vec::with_capacity(n), Vec::with_capacity(n), Vec::with_capacity(n));
     with_values(theta, |th| {
         with_values(grad, |gr| {
             with_values(m, |mv| {
                 with_values(v, |vv| {
-                    for i in 0..n {
-                        let g = if p.weight_decay == 0.0 { gr[i] } else { gr[i] + th[i] * wd };
-                        let mi = mv[i] * b1 + g * ob1;
-                        let vi = vv[i] * b2 + (g * g) * ob2;
-                        let denom = (vi * ibc2).sqrt() + eps;
-                        th_new[i] = th[i] - ((mi * ibc1) / denom) * lr;
-                        m_new[i] = mi;
-                        v_new[i] = vi;
-                    }
+                    // runs of ADAM_TASK_ENTRIES entries as tasks (each entry is updated alone, so
+                    // the bits do not depend on the partition); zipped slices, no index checks,
+                    // so the loop is vectorised (IEEE square roots and quotients, as scalar)
+                    let outs = th_new.spare_capacity_mut()[..n]
+                        .chunks_mut(ADAM_TASK_ENTRIES)
+                        .zip(m_new.spare_capacity_mut()[..n].chunks_mut(ADAM_TASK_ENTRIES))
+                        .zip(v_new.spare_capacity_mut()[..n].chunks_mut(ADAM_TASK_ENTRIES))
+                        .enumerate()
+                        .collect();
+                    map_tasks(outs, |(i, ((th_o, m_o), v_o))| {
+                        let r = i * ADAM_TASK_ENTRIES..i * ADAM_TASK_ENTRIES + th_o.len();
+                        let ins = th[r.clone()].iter().zip(&gr[r.clone()]).zip(&mv[r.clone()]).zip(&vv[r]);
+                        let outs = th_o.iter_mut().zip(m_o.iter_mut()).zip(v_o.iter_mut());
+                        for ((((&t, &g), &mi), &vi), ((t_o, m_o), v_o)) in ins.zip(outs) {
+                            let g = if p.weight_decay == 0.0 { g } else { g + t * wd };
+                            let mi = mi * b1 + g * ob1;
+                            let vi = vi * b2 + (g * g) * ob2;
+                            let denom = (vi * ibc2).sqrt() + eps;
+                            t_o.write(t - ((mi * ibc1) / denom) * lr);
+                            m_o.write(mi);
+                            v_o.write(vi);
+                        }
+                    });
                 })
             })
         })
     })????;
+    // SAFETY: the tasks' runs cover the first `n` entries of each output, every one written.
+    unsafe {
+        th_new.set_len(n);
+        m_new.set_len(n);
+        v_new.set_len(n);
+    }
     let (dims, dev) = (theta.dims(), theta.device());
     Ok((Tensor::from_vec(th_new, dims, dev)?, Tensor::from_vec(m_new, dims, dev)?, Tensor::from_vec(v_new, dims, dev)?))
 }
@@ -241,6 +264,40 @@ mod tests {
         for k in ["m.w", "v.w"] {
             let d = (&sa[k] - &sb[k]).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
             assert!(d <= 1e-6, "{k}: {d}");
+        }
+    }
+
+    #[test]
+    fn the_fused_update_of_a_large_parameter_is_the_formula_to_the_bit_on_any_thread_count() {
+        // 2.5 tasks' worth of entries, with weight decay: every entry as the module docs' formula
+        // computes it in f32, the constants rounded as in `fused_update`, on 1 and 3 threads
+        let n = 5 * ADAM_TASK_ENTRIES / 2;
+        let mut rng = virl_rng::SeededRng::seed(7);
+        let mut draw = |lo: f32, hi: f32| (0..n).map(|_| rng.uniform(lo, hi)).collect::<Vec<f32>>();
+        let (th, gr, mv, vv) = (draw(-1.0, 1.0), draw(-0.1, 0.1), draw(-0.01, 0.01), draw(0.0, 1e-4));
+        let p = AdamParams::new(1e-3, 1e-4);
+        let (bc1, bc2) = (1.0 - p.beta1.powi(3), 1.0 - p.beta2.powi(3));
+        let (b1, b2, ob1, ob2) = (p.beta1 as f32, p.beta2 as f32, (1.0 - p.beta1) as f32, (1.0 - p.beta2) as f32);
+        let (ibc1, ibc2, wd, eps, lr) =
+            ((1.0 / bc1) as f32, (1.0 / bc2) as f32, p.weight_decay as f32, p.eps as f32, p.lr as f32);
+        let mut want = (Vec::new(), Vec::new(), Vec::new());
+        for i in 0..n {
+            let g = gr[i] + th[i] * wd;
+            let m = mv[i] * b1 + g * ob1;
+            let v = vv[i] * b2 + (g * g) * ob2;
+            want.0.push(th[i] - ((m * ibc1) / ((v * ibc2).sqrt() + eps)) * lr);
+            want.1.push(m);
+            want.2.push(v);
+        }
+        let dev = &Device::Cpu;
+        let t = |v: &[f32]| Tensor::from_slice(v, n, dev).unwrap();
+        let bits = |t: &Tensor| t.to_vec1::<f32>().unwrap().iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        for threads in [1, 3] {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            let (th2, m2, v2) = pool.install(|| fused_update(&t(&th), &t(&gr), &t(&mv), &t(&vv), p, bc1, bc2)).unwrap();
+            assert_eq!(bits(&th2), bits(&t(&want.0)), "parameters, {threads} threads");
+            assert_eq!(bits(&m2), bits(&t(&want.1)), "first moments, {threads} threads");
+            assert_eq!(bits(&v2), bits(&t(&want.2)), "second moments, {threads} threads");
         }
     }
 
