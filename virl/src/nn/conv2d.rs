@@ -40,7 +40,7 @@ use candle_nn::VarBuilder;
 
 use crate::error::Result;
 use crate::nn::parallel_tasks::{init_slab, map_tasks, slabs};
-use crate::nn::resnet_inference::{matmul, matmul_into, nonzero_window, Window};
+use crate::nn::resnet_inference::{matmul, matmul_into, matmul_uninit, nonzero_window, Window};
 
 /// A square-kernel 2-D convolution with stride and zero padding.
 #[derive(Debug, Clone)]
@@ -823,7 +823,7 @@ impl ConvOp {
         let group_images = chunks_per_group * chunk;
         // the chunk's gradient as (o, nc*p); a one-image chunk reads it in place
         let g_t_len = if chunk > 1 { o * chunk * p } else { 0 };
-        // each group zeroes its own images' slab of `dx` (in parallel, not here)
+        // each group writes its own images' slab of `dx` (in parallel; no zeroed allocation here)
         let mut dx: Vec<f32> = Vec::with_capacity(if want_dx { g.n * plane } else { 0 });
         let groups: Vec<(usize, &mut [MaybeUninit<f32>])> = if want_dx {
             slabs(&mut dx.spare_capacity_mut()[..g.n * plane], plane, group_images)
@@ -833,10 +833,10 @@ impl ConvOp {
         let sums = with_values(x, |xv| {
             with_values(grad, |gv| {
                 map_tasks(groups, |(g0, dx_group)| {
-                    let dx_group = init_slab(dx_group, plane, |_| 0.0);
                     let g_end = (g0 + group_images).min(g.n);
                     let mut db = vec![0f32; if with_bias { o } else { 0 }];
-                    let mut dw_t = vec![0f32; kk * o];
+                    // written whole by the group's first chunk (no zeroed allocation first)
+                    let mut dw_t: Vec<f32> = Vec::with_capacity(kk * o);
                     let lens = match dx_geom {
                         Some(_) => [kk * chunk * p, g_t_len, o * chunk * p, k * k * o * chunk * hw, c * chunk * hw],
                         None => [kk * chunk * p, g_t_len, o * chunk * p, 0, 0],
@@ -873,9 +873,16 @@ impl ConvOp {
                             gc.im2col_into(&xv[n0 * plane..(n0 + gc.n) * plane], cols);
                             let g_tt = &mut g_tt[..np * o];
                             transpose_into(g_t, o, np, g_tt);
-                            // dW^T (kk, o) += cols (kk, np) @ g^T (np, o)
-                            matmul_into(kk, o, np, (cols, np, 1), (g_tt, o, 1), &mut dw_t, n0 > g0);
-                            let dx_chunk = if want_dx {
+                            // dW^T (kk, o) = (n0 > g0: +=) cols (kk, np) @ g^T (np, o)
+                            if n0 == g0 {
+                                matmul_uninit(kk, o, np, (cols, np, 1), (g_tt, o, 1), dw_t.spare_capacity_mut());
+                                // SAFETY: the product wrote all `kk * o` entries.
+                                unsafe { dw_t.set_len(kk * o) };
+                            } else {
+                                matmul_into(kk, o, np, (cols, np, 1), (g_tt, o, 1), &mut dw_t, true);
+                            }
+                            // the chunk's images' slab of `dx`, written whole below
+                            let dx_chunk: &mut [MaybeUninit<f32>] = if want_dx {
                                 &mut dx_group[(n0 - g0) * plane..(n0 - g0 + gc.n) * plane]
                             } else {
                                 &mut [][..]
@@ -887,32 +894,38 @@ impl ConvOp {
                                 let g_cols = &mut g_cols[..kko * nhw];
                                 tg.im2col_into(&gv[n0 * o * p..(n0 + gc.n) * o * p], g_cols);
                                 if gc.n == 1 {
-                                    matmul(c, hw, kko, (&w_flip, kko, 1), (g_cols, hw, 1), dx_chunk);
+                                    matmul_uninit(c, hw, kko, (&w_flip, kko, 1), (g_cols, hw, 1), dx_chunk);
                                 } else {
                                     let prod = &mut dx_prod[..c * nhw];
                                     matmul(c, nhw, kko, (&w_flip, kko, 1), (g_cols, nhw, 1), prod);
                                     // (c, nc, hw) -> (nc, c, hw)
                                     for ni in 0..gc.n {
                                         for ci in 0..c {
-                                            dx_chunk[(ni * c + ci) * hw..(ni * c + ci + 1) * hw]
-                                                .copy_from_slice(&prod[ci * nhw + ni * hw..ci * nhw + (ni + 1) * hw]);
+                                            let dst = &mut dx_chunk[(ni * c + ci) * hw..(ni * c + ci + 1) * hw];
+                                            let src = &prod[ci * nhw + ni * hw..ci * nhw + (ni + 1) * hw];
+                                            dst.iter_mut().zip(src).for_each(|(d, &v)| {
+                                                d.write(v);
+                                            });
                                         }
                                     }
                                 }
                             } else if want_dx {
                                 // dcols (kk, np) = W_mat^T (kk, o) @ g_t (o, np), into the columns' buffer
                                 matmul(kk, np, o, (&w_mat_t, o, 1), (g_t, np, 1), cols);
-                                gc.col2im_add(cols, dx_chunk);
+                                gc.col2im_add(cols, init_slab(dx_chunk, plane, |_| 0.0));
                             }
                         }
                     });
+                    // (a group has at least one chunk, so this only guards the invariant)
+                    dw_t.resize(kk * o, 0.0);
                     (dw_t, db)
                 })
             })
         })??;
         if want_dx {
-            // SAFETY: the groups' slabs cover the first `g.n * plane` entries, and each group
-            // zeroed its slab whole before writing into it.
+            // SAFETY: the groups' slabs cover the first `g.n * plane` entries, and each chunk
+            // wrote its images' slab whole (a product without accumulation, its copy, or zeros
+            // and then col2im's sums).
             unsafe { dx.set_len(g.n * plane) };
         }
         let (dw, db) = sum_group_grads(sums, o, c, k);

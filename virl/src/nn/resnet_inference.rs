@@ -30,6 +30,7 @@
 //! after the parameters change).
 
 use std::collections::HashMap;
+use std::mem::MaybeUninit;
 use std::sync::{Arc, Mutex};
 
 use rayon::prelude::*;
@@ -386,26 +387,62 @@ pub(crate) fn matmul_into(
     c: &mut [f32],
     accumulate: bool,
 ) {
+    assert!(c.len() >= m * n, "matmul: buffers too small");
+    // SAFETY: `c` holds `m * n` initialised entries and is borrowed mutably (no alias).
+    unsafe { matmul_raw(m, n, k, a, b, c.as_mut_ptr(), accumulate) }
+}
+
+/// [`matmul`] into entries not yet initialised (an output allocated without zeroing), which it
+/// writes whole; returns them initialised.
+pub(crate) fn matmul_uninit<'c>(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: (&[f32], usize, usize),
+    b: (&[f32], usize, usize),
+    c: &'c mut [MaybeUninit<f32>],
+) -> &'c mut [f32] {
+    assert!(c.len() >= m * n, "matmul: buffers too small");
+    // SAFETY: `c` has room for `m * n` entries and is borrowed mutably; without accumulation
+    // the first block of the inner dimension writes every one of them without reading any
+    // (gemm reads its output only when told to), and later blocks read what it wrote.
+    unsafe {
+        matmul_raw(m, n, k, a, b, c.as_mut_ptr().cast::<f32>(), false);
+        std::slice::from_raw_parts_mut(c.as_mut_ptr().cast::<f32>(), m * n)
+    }
+}
+
+/// The product of [`matmul_into`] written to `c` (row-major, `m * n` entries).
+///
+/// # Safety
+/// `c` must be valid for writes of `m * n` entries, not alias `a` or `b`, and hold initialised
+/// values when `accumulate` is set.
+unsafe fn matmul_raw(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: (&[f32], usize, usize),
+    b: (&[f32], usize, usize),
+    c: *mut f32,
+    accumulate: bool,
+) {
     let last = |rows: usize, cols: usize, rs: usize, cs: usize| (rows - 1) * rs + (cols - 1) * cs + 1;
     assert!(m > 0 && n > 0 && k > 0, "matmul: empty");
-    assert!(
-        a.0.len() >= last(m, k, a.1, a.2) && b.0.len() >= last(k, n, b.1, b.2) && c.len() >= m * n,
-        "matmul: buffers too small"
-    );
+    assert!(a.0.len() >= last(m, k, a.1, a.2) && b.0.len() >= last(k, n, b.1, b.2), "matmul: buffers too small");
     let threads = product_threads();
     let parallelism = if threads > 1 { gemm::Parallelism::Rayon(threads) } else { gemm::Parallelism::None };
     for (k0, kb) in matmul_k_blocks(k) {
         let read_c = accumulate || k0 > 0;
         // SAFETY: every index the strides reach lies inside its buffer (checked above; block
         // `k0..k0 + kb` starts at column `k0` of `a` and row `k0` of `b`); `c` is read only
-        // when accumulating or after the first block, within its `m * n` entries, and does not
-        // alias `a` or `b` (a `&mut` borrow).
+        // when accumulating or after the first block, within its `m * n` entries (the caller's
+        // contract), and does not alias `a` or `b`.
         unsafe {
             gemm::gemm(
                 m,
                 n,
                 kb,
-                c.as_mut_ptr(),
+                c,
                 1,
                 n as isize,
                 read_c,
