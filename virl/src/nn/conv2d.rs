@@ -173,6 +173,9 @@ impl Im2ColGeom {
     fn im2col_into(&self, x: &[f32], cols: &mut [f32]) {
         debug_assert_eq!(cols.len(), self.cols_len());
         let Self { n, c, h, w, k, s, p, oh, ow } = *self;
+        if oh * ow <= GATHER_MAX_BLOCK {
+            return self.im2col_gather_into(x, cols);
+        }
         if s != 1 || ow != w {
             return self.im2col_rows_into(x, cols);
         }
@@ -209,6 +212,45 @@ impl Im2ColGeom {
         }
     }
 
+    /// [`Im2ColGeom::im2col_into`] for maps of at most [`GATHER_MAX_BLOCK`] outputs, any stride:
+    /// each kernel offset's source index of every output position (or none, for padding) is
+    /// found once, then every channel's and image's block is gathered through it. The `small`
+    /// preset's last two stages (4x4 and 2x2 maps) have the most blocks (`k*k*c` per image), and
+    /// a copy and up to three fills per block or row cost more there than the values they move.
+    fn im2col_gather_into(&self, x: &[f32], cols: &mut [f32]) {
+        let Self { n, c, h, w, k, .. } = *self;
+        let (block, hw) = (self.oh * self.ow, h * w);
+        let mut map = [usize::MAX; GATHER_MAX_BLOCK];
+        for ky in 0..k {
+            for kx in 0..k {
+                let map = self.gather_map(ky, kx, &mut map);
+                for ci in 0..c {
+                    let row = (ky * k + kx) * c + ci;
+                    let dst_row = &mut cols[row * n * block..(row + 1) * n * block];
+                    for (ni, dst) in dst_row.chunks_exact_mut(block.max(1)).enumerate() {
+                        let src = &x[(ni * c + ci) * hw..(ni * c + ci + 1) * hw];
+                        for (d, &m) in dst.iter_mut().zip(map) {
+                            *d = src.get(m).copied().unwrap_or(0.0);
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// The input index (within an image's plane) that each output position reads at kernel
+    /// offset `(ky, kx)`, `usize::MAX` (no entry) for padding: the first `oh * ow` of `map`.
+    fn gather_map<'m>(&self, ky: usize, kx: usize, map: &'m mut [usize; GATHER_MAX_BLOCK]) -> &'m [usize] {
+        let Self { h, w, s, p, ow, .. } = *self;
+        let map = &mut map[..self.oh * ow];
+        for (j, m) in map.iter_mut().enumerate() {
+            let iy = (s * (j / ow) + ky).checked_sub(p).filter(|&v| v < h);
+            let ix = (s * (j % ow) + kx).checked_sub(p).filter(|&v| v < w);
+            *m = iy.zip(ix).map_or(usize::MAX, |(iy, ix)| iy * w + ix);
+        }
+        map
+    }
+
     /// [`Im2ColGeom::im2col_into`] output row by output row: any stride and width.
     fn im2col_rows_into(&self, x: &[f32], cols: &mut [f32]) {
         let (s, ow) = (self.s, self.ow);
@@ -240,6 +282,15 @@ impl Im2ColGeom {
     /// The adjoint of [`Im2ColGeom::im2col_into`]: scatter-adds columns onto the input grid
     /// `x (n, c, h, w)`.
     fn col2im_add(&self, cols: &[f32], x: &mut [f32]) {
+        if self.oh * self.ow <= GATHER_MAX_BLOCK {
+            self.col2im_scatter_add(cols, x)
+        } else {
+            self.col2im_rows_add(cols, x)
+        }
+    }
+
+    /// [`Im2ColGeom::col2im_add`] output row by output row: any size.
+    fn col2im_rows_add(&self, cols: &[f32], x: &mut [f32]) {
         let s = self.s;
         self.for_each_row(|r0, input, x_lo, x_hi| {
             let Some(x0) = input else { return };
@@ -255,6 +306,33 @@ impl Im2ColGeom {
                 }
             }
         });
+    }
+
+    /// [`Im2ColGeom::col2im_add`] for maps of at most [`GATHER_MAX_BLOCK`] outputs, through the
+    /// index maps of [`Im2ColGeom::im2col_gather_into`]. Each input entry takes at most one
+    /// output position per kernel offset, and the offsets come in the same order as the row
+    /// path's, so every entry's sum is the same.
+    fn col2im_scatter_add(&self, cols: &[f32], x: &mut [f32]) {
+        let Self { n, c, h, w, k, .. } = *self;
+        let (block, hw) = (self.oh * self.ow, h * w);
+        let mut map = [usize::MAX; GATHER_MAX_BLOCK];
+        for ky in 0..k {
+            for kx in 0..k {
+                let map = self.gather_map(ky, kx, &mut map);
+                for ci in 0..c {
+                    let row = (ky * k + kx) * c + ci;
+                    let src_row = &cols[row * n * block..(row + 1) * n * block];
+                    for (ni, src) in src_row.chunks_exact(block.max(1)).enumerate() {
+                        let dst = &mut x[(ni * c + ci) * hw..(ni * c + ci + 1) * hw];
+                        for (&v, &m) in src.iter().zip(map) {
+                            if let Some(d) = dst.get_mut(m) {
+                                *d += v;
+                            }
+                        }
+                    }
+                }
+            }
+        }
     }
 
     /// Images per chunk: the convolution runs over chunks of images whose columns hold at most
@@ -290,6 +368,10 @@ impl Im2ColGeom {
         Self { n, ..*self }
     }
 }
+
+/// Output positions (`oh * ow`) up to which im2col gathers through an index map
+/// ([`Im2ColGeom::im2col_gather_into`]) rather than copying rows or blocks.
+const GATHER_MAX_BLOCK: usize = 16;
 
 /// Column entries (floats) one chunk of a training convolution holds (128 KiB). Measured on the
 /// `small` preset's training step (`examples/encoder_speed.rs`, 1 thread): chunks of 16K to 64K
@@ -1105,17 +1187,46 @@ mod tests {
     }
 
     #[test]
+    fn small_maps_scatter_the_columns_as_the_row_path_does_to_the_bit() {
+        // col2im's index-map path (at most 16 outputs) against its row path, on sums of
+        // several kernel offsets per input entry (random values, so any reordering shows)
+        let mut rng = virl_rng::SeededRng::seed(3);
+        for (n, c, h, w, k, s, p) in
+            [(3, 4, 2, 2, 3, 1, 1), (2, 3, 4, 4, 3, 1, 1), (2, 2, 4, 4, 3, 2, 1), (2, 3, 8, 7, 3, 2, 1), (2, 2, 3, 3, 1, 2, 0)]
+        {
+            let (oh, ow) = ((h + 2 * p - k) / s + 1, (w + 2 * p - k) / s + 1);
+            let g = Im2ColGeom { n, c, h, w, k, s, p, oh, ow };
+            assert!(oh * ow <= GATHER_MAX_BLOCK);
+            let cols: Vec<f32> = (0..g.cols_len()).map(|_| rng.uniform(-1.0, 1.0)).collect();
+            let start: Vec<f32> = (0..n * c * h * w).map(|_| rng.uniform(-1.0, 1.0)).collect();
+            let (mut by_map, mut by_rows) = (start.clone(), start);
+            g.col2im_add(&cols, &mut by_map);
+            g.col2im_rows_add(&cols, &mut by_rows);
+            let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&by_map), bits(&by_rows), "{g:?}");
+        }
+    }
+
+    #[test]
     fn im2col_writes_every_entry_as_a_direct_gather_does() {
-        // the block copy (stride 1, width kept) and the row path, against the definition
+        // the block copy (stride 1, width kept, more than 16 outputs), the row path (the others
+        // of more than 16) and the gather (at most 16, any stride), against the definition
         for (n, c, h, w, k, s, p) in [
             (2, 3, 5, 6, 3, 1, 1),
+            (1, 3, 6, 6, 5, 1, 2),
+            (2, 2, 9, 9, 3, 1, 1),
+            (1, 2, 4, 5, 3, 1, 2),
+            (1, 2, 11, 9, 3, 2, 1),
+            (2, 2, 4, 6, 3, 1, 0),
             (1, 2, 1, 1, 3, 1, 1),
             (2, 2, 4, 3, 1, 1, 0),
-            (1, 3, 6, 6, 5, 1, 2),
             (2, 2, 5, 4, 3, 1, 0),
-            (1, 2, 4, 5, 3, 1, 2),
             (2, 3, 7, 6, 3, 2, 1),
             (1, 1, 2, 7, 3, 1, 1),
+            (3, 4, 2, 2, 3, 1, 1),
+            (2, 3, 4, 4, 3, 1, 1),
+            (2, 2, 4, 4, 3, 2, 1),
+            (2, 2, 3, 3, 1, 2, 0),
         ] {
             let (oh, ow) = ((h + 2 * p - k) / s + 1, (w + 2 * p - k) / s + 1);
             let g = Im2ColGeom { n, c, h, w, k, s, p, oh, ow };
