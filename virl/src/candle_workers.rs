@@ -7,9 +7,10 @@
 //! for `CANDLE_BARRIER_POOL_SPIN_LIMIT` rounds (25,000 by default) before it parks. On a
 //! 2-core machine that spinning competes with the two rayon threads of the next convolution:
 //! a profile of the `small` training step at 2 threads (`perf record`, 30 steps) had the
-//! `candle-bp-0` thread on the CPU for 10% of all samples, 9 of them spinning. With the limit
-//! at 1 the step ran 6 of 6 paired rounds faster at `small` (median 268 against 238 frames/s)
-//! and 3 of 3 at `paper` (4 x 4 frames, 5.80-5.97 against 4.98-5.33); see virl/README.md.
+//! `candle-bp-0` thread on the CPU for 10% of all samples, 9 of them spinning; with the limit
+//! at 1, 1% of them. The step's wall time on an otherwise idle machine moved within that
+//! machine's noise (6 of 6 paired `small` rounds faster in one run, no difference over 12 in
+//! another; virl/README.md): the gain is the CPU left to whatever runs beside the trainer.
 //! Waking a parked worker costs a futex call per op, nothing against an op of 64K entries.
 //!
 //! It changes no result (each entry of an elementwise op is computed alone), and nothing at

@@ -1191,9 +1191,13 @@ mod tests {
         // col2im's index-map path (at most 16 outputs) against its row path, on sums of
         // several kernel offsets per input entry (random values, so any reordering shows)
         let mut rng = virl_rng::SeededRng::seed(3);
-        for (n, c, h, w, k, s, p) in
-            [(3, 4, 2, 2, 3, 1, 1), (2, 3, 4, 4, 3, 1, 1), (2, 2, 4, 4, 3, 2, 1), (2, 3, 8, 7, 3, 2, 1), (2, 2, 3, 3, 1, 2, 0)]
-        {
+        for (n, c, h, w, k, s, p) in [
+            (3, 4, 2, 2, 3, 1, 1),
+            (2, 3, 4, 4, 3, 1, 1),
+            (2, 2, 4, 4, 3, 2, 1),
+            (2, 3, 8, 7, 3, 2, 1),
+            (2, 2, 3, 3, 1, 2, 0),
+        ] {
             let (oh, ow) = ((h + 2 * p - k) / s + 1, (w + 2 * p - k) / s + 1);
             let g = Im2ColGeom { n, c, h, w, k, s, p, oh, ow };
             assert!(oh * ow <= GATHER_MAX_BLOCK);
