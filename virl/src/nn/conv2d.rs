@@ -34,6 +34,7 @@
 //! in candle-nn and torch.
 
 use std::mem::MaybeUninit;
+use std::ops::Range;
 
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, DType, Layout, Module, Shape, Tensor};
 use candle_nn::VarBuilder;
@@ -218,6 +219,20 @@ impl Im2ColGeom {
     /// preset's last two stages (4x4 and 2x2 maps) have the most blocks (`k*k*c` per image), and
     /// a copy and up to three fills per block or row cost more there than the values they move.
     fn im2col_gather_into(&self, x: &[f32], cols: &mut [f32]) {
+        self.for_each_gather_block(|map, block, plane| {
+            let src = &x[plane];
+            for (d, &m) in cols[block].iter_mut().zip(map) {
+                *d = src.get(m).copied().unwrap_or(0.0);
+            }
+        });
+    }
+
+    /// Calls `f(map, block, plane)` for every kernel offset, channel and image, in the columns'
+    /// row order (offsets, then channels, then images): `block` is the range of the columns'
+    /// entries for the image's `oh * ow` outputs at that offset and channel, `plane` the range of
+    /// the input's entries of that image and channel, and `map` the index within `plane` that
+    /// each output reads ([`Im2ColGeom::gather_map`]).
+    fn for_each_gather_block(&self, mut f: impl FnMut(&[usize], Range<usize>, Range<usize>)) {
         let Self { n, c, h, w, k, .. } = *self;
         let (block, hw) = (self.oh * self.ow, h * w);
         let mut map = [usize::MAX; GATHER_MAX_BLOCK];
@@ -226,12 +241,9 @@ impl Im2ColGeom {
                 let map = self.gather_map(ky, kx, &mut map);
                 for ci in 0..c {
                     let row = (ky * k + kx) * c + ci;
-                    let dst_row = &mut cols[row * n * block..(row + 1) * n * block];
-                    for (ni, dst) in dst_row.chunks_exact_mut(block.max(1)).enumerate() {
-                        let src = &x[(ni * c + ci) * hw..(ni * c + ci + 1) * hw];
-                        for (d, &m) in dst.iter_mut().zip(map) {
-                            *d = src.get(m).copied().unwrap_or(0.0);
-                        }
+                    for ni in 0..n {
+                        let at = (row * n + ni) * block;
+                        f(map, at..at + block, (ni * c + ci) * hw..(ni * c + ci + 1) * hw);
                     }
                 }
             }
@@ -313,26 +325,14 @@ impl Im2ColGeom {
     /// output position per kernel offset, and the offsets come in the same order as the row
     /// path's, so every entry's sum is the same.
     fn col2im_scatter_add(&self, cols: &[f32], x: &mut [f32]) {
-        let Self { n, c, h, w, k, .. } = *self;
-        let (block, hw) = (self.oh * self.ow, h * w);
-        let mut map = [usize::MAX; GATHER_MAX_BLOCK];
-        for ky in 0..k {
-            for kx in 0..k {
-                let map = self.gather_map(ky, kx, &mut map);
-                for ci in 0..c {
-                    let row = (ky * k + kx) * c + ci;
-                    let src_row = &cols[row * n * block..(row + 1) * n * block];
-                    for (ni, src) in src_row.chunks_exact(block.max(1)).enumerate() {
-                        let dst = &mut x[(ni * c + ci) * hw..(ni * c + ci + 1) * hw];
-                        for (&v, &m) in src.iter().zip(map) {
-                            if let Some(d) = dst.get_mut(m) {
-                                *d += v;
-                            }
-                        }
-                    }
+        self.for_each_gather_block(|map, block, plane| {
+            let dst = &mut x[plane];
+            for (&v, &m) in cols[block].iter().zip(map) {
+                if let Some(d) = dst.get_mut(m) {
+                    *d += v;
                 }
             }
-        }
+        });
     }
 
     /// Images per chunk: the convolution runs over chunks of images whose columns hold at most
@@ -1186,20 +1186,30 @@ mod tests {
         }
     }
 
+    /// `(n, c, h, w, k, s, p)` of maps of at most 16 outputs (the index-map paths): 2x2 and 4x4
+    /// outputs at stride 1 and 2, a non-square input, a strided 1x1 kernel.
+    const SMALL_MAPS: [(usize, usize, usize, usize, usize, usize, usize); 5] = [
+        (3, 4, 2, 2, 3, 1, 1),
+        (2, 3, 4, 4, 3, 1, 1),
+        (2, 2, 4, 4, 3, 2, 1),
+        (2, 3, 8, 7, 3, 2, 1),
+        (2, 2, 3, 3, 1, 2, 0),
+    ];
+
+    /// The geometry of `n` images `(c, h, w)` through a `k x k` kernel at stride `s`, padding `p`.
+    fn geometry((n, c, h, w, k, s, p): (usize, usize, usize, usize, usize, usize, usize)) -> Im2ColGeom {
+        let (oh, ow) = ((h + 2 * p - k) / s + 1, (w + 2 * p - k) / s + 1);
+        Im2ColGeom { n, c, h, w, k, s, p, oh, ow }
+    }
+
     #[test]
     fn small_maps_scatter_the_columns_as_the_row_path_does_to_the_bit() {
         // col2im's index-map path (at most 16 outputs) against its row path, on sums of
         // several kernel offsets per input entry (random values, so any reordering shows)
         let mut rng = virl_rng::SeededRng::seed(3);
-        for (n, c, h, w, k, s, p) in [
-            (3, 4, 2, 2, 3, 1, 1),
-            (2, 3, 4, 4, 3, 1, 1),
-            (2, 2, 4, 4, 3, 2, 1),
-            (2, 3, 8, 7, 3, 2, 1),
-            (2, 2, 3, 3, 1, 2, 0),
-        ] {
-            let (oh, ow) = ((h + 2 * p - k) / s + 1, (w + 2 * p - k) / s + 1);
-            let g = Im2ColGeom { n, c, h, w, k, s, p, oh, ow };
+        for dims in SMALL_MAPS {
+            let g = geometry(dims);
+            let Im2ColGeom { n, c, h, w, oh, ow, .. } = g;
             assert!(oh * ow <= GATHER_MAX_BLOCK);
             let cols: Vec<f32> = (0..g.cols_len()).map(|_| rng.uniform(-1.0, 1.0)).collect();
             let start: Vec<f32> = (0..n * c * h * w).map(|_| rng.uniform(-1.0, 1.0)).collect();
@@ -1227,13 +1237,12 @@ mod tests {
             (2, 2, 5, 4, 3, 1, 0),
             (2, 3, 7, 6, 3, 2, 1),
             (1, 1, 2, 7, 3, 1, 1),
-            (3, 4, 2, 2, 3, 1, 1),
-            (2, 3, 4, 4, 3, 1, 1),
-            (2, 2, 4, 4, 3, 2, 1),
-            (2, 2, 3, 3, 1, 2, 0),
-        ] {
-            let (oh, ow) = ((h + 2 * p - k) / s + 1, (w + 2 * p - k) / s + 1);
-            let g = Im2ColGeom { n, c, h, w, k, s, p, oh, ow };
+        ]
+        .into_iter()
+        .chain(SMALL_MAPS)
+        {
+            let g = geometry((n, c, h, w, k, s, p));
+            let Im2ColGeom { oh, ow, .. } = g;
             let x: Vec<f32> = (0..n * c * h * w).map(|i| i as f32 + 1.0).collect();
             let mut cols = vec![f32::NAN; g.cols_len()];
             g.im2col_into(&x, &mut cols);
