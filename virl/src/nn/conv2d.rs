@@ -40,7 +40,7 @@ use candle_core::{CpuStorage, CustomOp2, CustomOp3, DType, Layout, Module, Shape
 use candle_nn::VarBuilder;
 
 use crate::error::Result;
-use crate::nn::parallel_tasks::{init_slab, map_tasks, slabs};
+use crate::nn::parallel_tasks::{init_slab, map_tasks, planes_per_task, slabs};
 use crate::nn::resnet_inference::{matmul, matmul_into, matmul_uninit, nonzero_window, Window};
 
 /// A square-kernel 2-D convolution with stride and zero padding.
@@ -468,7 +468,7 @@ fn sum_group_grads(sums: Vec<(Vec<f32>, Vec<f32>)>, o: usize, c: usize, k: usize
     }
     // (k*k*c, o) -> (o, c, k, k), output channels in parallel
     let mut dw = Vec::with_capacity(o * kk);
-    map_tasks(slabs(&mut dw.spare_capacity_mut()[..o * kk], kk, ((1 << 14) / kk.max(1)).max(1)), |(oc0, slab)| {
+    map_tasks(slabs(&mut dw.spare_capacity_mut()[..o * kk], kk, planes_per_task(kk)), |(oc0, slab)| {
         for (oc, row) in (oc0..).zip(slab.chunks_mut(kk.max(1))) {
             for (ci, taps) in row.chunks_mut((k * k).max(1)).enumerate() {
                 for (t, d) in taps.iter_mut().enumerate() {

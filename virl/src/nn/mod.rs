@@ -28,7 +28,7 @@ pub use graph_transformer::{GraphTransformer, GraphTransformerConfig};
 pub use interaction_network::{InteractionNetwork, InteractionNetworkConfig};
 pub use interpolate_bilinear::interpolate_bilinear;
 pub use object_decoder::{ObjectDecoder, ObjectDecoderConfig};
-pub(crate) use parallel_tasks::map_tasks;
+pub(crate) use parallel_tasks::{map_tasks, planes_per_task};
 pub use resnet::{ResNet, ResNetConfig};
 pub use resnet_inference::ResNetInference;
 pub use transformer_conv::{TransformerConv, TransformerConvConfig};

@@ -17,10 +17,7 @@ use candle_core::{Tensor, Var};
 use candle_nn::VarMap;
 
 use crate::error::{Result, VirlError};
-use crate::nn::{map_tasks, with_values};
-
-/// Entries of a parameter one task of the fused CPU update takes ([`fused_update`]).
-const ADAM_TASK_ENTRIES: usize = 1 << 14;
+use crate::nn::{map_tasks, planes_per_task, with_values};
 
 /// Adam's hyper-parameters (torch's defaults but for `lr` and `weight_decay`).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -190,17 +187,18 @@ fn fused_update(
         with_values(grad, |gr| {
             with_values(m, |mv| {
                 with_values(v, |vv| {
-                    // runs of ADAM_TASK_ENTRIES entries as tasks (each entry is updated alone, so
-                    // the bits do not depend on the partition); zipped slices, no index checks,
-                    // so the loop is vectorised (IEEE square roots and quotients, as scalar)
+                    // runs of an elementwise task's entries (each entry is updated alone, so the
+                    // bits do not depend on the partition); zipped slices, no index checks, so
+                    // the loop is vectorised (IEEE square roots and quotients, as scalar)
+                    let per_task = planes_per_task(1);
                     let outs = th_new.spare_capacity_mut()[..n]
-                        .chunks_mut(ADAM_TASK_ENTRIES)
-                        .zip(m_new.spare_capacity_mut()[..n].chunks_mut(ADAM_TASK_ENTRIES))
-                        .zip(v_new.spare_capacity_mut()[..n].chunks_mut(ADAM_TASK_ENTRIES))
+                        .chunks_mut(per_task)
+                        .zip(m_new.spare_capacity_mut()[..n].chunks_mut(per_task))
+                        .zip(v_new.spare_capacity_mut()[..n].chunks_mut(per_task))
                         .enumerate()
                         .collect();
                     map_tasks(outs, |(i, ((th_o, m_o), v_o))| {
-                        let r = i * ADAM_TASK_ENTRIES..i * ADAM_TASK_ENTRIES + th_o.len();
+                        let r = i * per_task..i * per_task + th_o.len();
                         let ins = th[r.clone()].iter().zip(&gr[r.clone()]).zip(&mv[r.clone()]).zip(&vv[r]);
                         let outs = th_o.iter_mut().zip(m_o.iter_mut()).zip(v_o.iter_mut());
                         for ((((&t, &g), &mi), &vi), ((t_o, m_o), v_o)) in ins.zip(outs) {
@@ -271,7 +269,7 @@ mod tests {
     fn the_fused_update_of_a_large_parameter_is_the_formula_to_the_bit_on_any_thread_count() {
         // 2.5 tasks' worth of entries, with weight decay: every entry as the module docs' formula
         // computes it in f32, the constants rounded as in `fused_update`, on 1 and 3 threads
-        let n = 5 * ADAM_TASK_ENTRIES / 2;
+        let n = 5 * planes_per_task(1) / 2;
         let mut rng = virl_rng::SeededRng::seed(7);
         let mut draw = |lo: f32, hi: f32| (0..n).map(|_| rng.uniform(lo, hi)).collect::<Vec<f32>>();
         let (th, gr, mv, vv) = (draw(-1.0, 1.0), draw(-0.1, 0.1), draw(-0.01, 0.01), draw(0.0, 1e-4));
