@@ -40,7 +40,7 @@ use candle_core::{CpuStorage, CustomOp2, CustomOp3, DType, Layout, Module, Shape
 use candle_nn::VarBuilder;
 
 use crate::error::Result;
-use crate::nn::parallel_tasks::{init_slab, map_tasks, planes_per_task, slabs};
+use crate::nn::parallel_tasks::{init_slab, map_tasks, parallel_here, planes_per_task, slabs};
 use crate::nn::resnet_inference::{matmul, matmul_into, matmul_uninit, nonzero_window, Window};
 
 /// A square-kernel 2-D convolution with stride and zero padding.
@@ -448,6 +448,34 @@ fn transpose_into(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) {
     }
 }
 
+/// Entries of a rearranged kernel one task of [`kernel_rows`] writes (1 MiB): the `small`
+/// preset's kernels (at most 147K entries) stay one task on the calling thread.
+const KERNEL_TASK_ENTRIES: usize = 1 << 18;
+
+/// A kernel of `len` entries rearranged into rows of `row_len`: `write_row(r, row)` writes
+/// row `r` whole, rows in tasks of about [`KERNEL_TASK_ENTRIES`] (in parallel when there are
+/// threads: at the `paper` preset's last stage one rearrangement is 2.4M entries, serial on
+/// the calling thread before). `None` for an empty kernel.
+fn kernel_rows(
+    len: usize,
+    row_len: usize,
+    write_row: impl Fn(usize, &mut [MaybeUninit<f32>]) + Sync + Send,
+) -> Option<Vec<f32>> {
+    if len == 0 || row_len == 0 {
+        return None;
+    }
+    let mut m = Vec::with_capacity(len);
+    let rows_per_task = (KERNEL_TASK_ENTRIES / row_len).max(1);
+    map_tasks(slabs(&mut m.spare_capacity_mut()[..len], row_len, rows_per_task), |(r0, slab)| {
+        for (r, row) in (r0..).zip(slab.chunks_mut(row_len)) {
+            write_row(r, row);
+        }
+    });
+    // SAFETY: the slabs cover the first `len` entries, and `write_row` writes each row whole.
+    unsafe { m.set_len(len) };
+    Some(m)
+}
+
 /// The groups' `(dW^T (k*k*c, o), db)` of a convolution's backward pass added in group order
 /// (zeros when there is no group), and `dW` in the kernel's layout `(o, c, k, k)`.
 fn sum_group_grads(sums: Vec<(Vec<f32>, Vec<f32>)>, o: usize, c: usize, k: usize) -> (Vec<f32>, Vec<f32>) {
@@ -768,47 +796,44 @@ impl ConvOp {
     /// The kernel `(o, c, k, k)` as the rows' order: `(o, k*k*c)`.
     fn w_mat(&self, w: &[f32], o: usize) -> Vec<f32> {
         let Im2ColGeom { c, k, .. } = self.0;
-        let mut m = vec![0f32; w.len()];
-        for oc in 0..o {
+        let kk = k * k * c;
+        kernel_rows(w.len(), kk, |oc, row| {
             for ci in 0..c {
                 for t in 0..k * k {
-                    m[(oc * k * k + t) * c + ci] = w[(oc * c + ci) * k * k + t];
+                    row[t * c + ci].write(w[(oc * c + ci) * k * k + t]);
                 }
             }
-        }
-        m
+        })
+        .unwrap_or_else(|| vec![0f32; o * kk])
     }
 
     /// The kernel of a stride-1 convolution's input gradient: `W_flip (c, k*k*o)` with
     /// `W_flip[ci, (ky, kx, oc)] = W[oc, ci, k-1-ky, k-1-kx]` (rows as im2col's, over `o`).
     fn w_flip_mat(&self, w: &[f32], o: usize) -> Vec<f32> {
         let Im2ColGeom { c, k, .. } = self.0;
-        let mut m = vec![0f32; w.len()];
-        for oc in 0..o {
-            for ci in 0..c {
-                for ky in 0..k {
-                    for kx in 0..k {
-                        let flipped = (k - 1 - ky) * k + (k - 1 - kx);
-                        m[ci * k * k * o + (ky * k + kx) * o + oc] = w[(oc * c + ci) * k * k + flipped];
-                    }
+        let taps = k * k;
+        kernel_rows(w.len(), taps * o, |ci, row| {
+            for oc in 0..o {
+                let of_oc = &w[(oc * c + ci) * taps..(oc * c + ci + 1) * taps];
+                // tap (ky, kx) of the flipped kernel is (k-1-ky, k-1-kx), index taps-1-t
+                for (t, &v) in of_oc.iter().rev().enumerate() {
+                    row[t * o + oc].write(v);
                 }
             }
-        }
-        m
+        })
+        .unwrap_or_else(|| vec![0f32; taps * o * c])
     }
 
     /// The transpose of [`ConvOp::w_mat`]: `(k*k*c, o)`, row-major.
     fn w_mat_t(&self, w: &[f32], o: usize) -> Vec<f32> {
         let Im2ColGeom { c, k, .. } = self.0;
-        let mut m = vec![0f32; w.len()];
-        for oc in 0..o {
-            for ci in 0..c {
-                for t in 0..k * k {
-                    m[(t * c + ci) * o + oc] = w[(oc * c + ci) * k * k + t];
-                }
+        kernel_rows(w.len(), o, |r, row| {
+            let (t, ci) = (r / c.max(1), r % c.max(1));
+            for (oc, d) in row.iter_mut().enumerate() {
+                d.write(w[(oc * c + ci) * k * k + t]);
             }
-        }
-        m
+        })
+        .unwrap_or_else(|| vec![0f32; w.len()])
     }
 
     pub(crate) fn fwd(
@@ -861,7 +886,10 @@ impl ConvOp {
     /// chunk of images (as the forward pass's, or larger where `dW` is large:
     /// [`Im2ColGeom::backward_images_per_chunk`]), in groups of chunks: the columns are recomputed,
     /// the group's `dW += g @ cols^T` and `dx = col2im(W^T @ g)` (or the flipped kernel's
-    /// convolution) for the chunk's images; then the groups' `dW` summed in order.
+    /// convolution) for the chunk's images; then the groups' `dW` summed in order. Where every
+    /// group is a single chunk (few, large chunks, as at the `paper` preset's last stages) and
+    /// there are threads, each chunk's `dx` is a task of its own beside the groups' `dW`: the
+    /// same products on the same operands (the same bits), in twice as many tasks.
     pub(crate) fn bwd_all(
         &self,
         x: &Tensor,
@@ -871,7 +899,7 @@ impl ConvOp {
     ) -> candle_core::Result<(Option<Tensor>, Tensor, Option<Tensor>)> {
         let g = self.0;
         let (o, c, k, _) = w.dims4()?;
-        let (kk, p, plane) = (k * k * c, g.oh * g.ow, g.c * g.h * g.w);
+        let plane = g.c * g.h * g.w;
         let want_dx = x.track_op();
         // Every operand of the two products is row-major. Read through strides (dW = g @ cols^T,
         // dcols = W_mat^T @ g), each took 2.1x the forward product's time in a profile of the
@@ -895,7 +923,6 @@ impl ConvOp {
         let w_mat_t = if want_dx && dx_geom.is_none() { with_values(w, |wv| self.w_mat_t(wv, o))? } else { Vec::new() };
         let w_flip = if dx_geom.is_some() { with_values(w, |wv| self.w_flip_mat(wv, o))? } else { Vec::new() };
         let chunk = g.backward_images_per_chunk(o);
-        let hw = g.h * g.w;
         // The chunks in at most DW_GROUPS groups of consecutive chunks, a partition fixed by the
         // shapes: a group's `dW` and `db` accumulate chunk by chunk, the groups' sums are added
         // in group order, and each group writes its images' `dx`. Groups run in parallel when
@@ -903,118 +930,264 @@ impl ConvOp {
         let n_chunks = g.n.div_ceil(chunk);
         let chunks_per_group = n_chunks.div_ceil(n_chunks.clamp(1, DW_GROUPS)).max(1);
         let group_images = chunks_per_group * chunk;
-        // the chunk's gradient as (o, nc*p); a one-image chunk reads it in place
-        let g_t_len = if chunk > 1 { o * chunk * p } else { 0 };
-        // each group writes its own images' slab of `dx` (in parallel; no zeroed allocation here)
+        // (one chunk per group: `dx` chunk by chunk in tasks of its own)
+        let dx_apart = want_dx && chunks_per_group == 1 && n_chunks > 1 && parallel_here();
+        // each task writes its own images' slab of `dx` (in parallel; no zeroed allocation here)
         let mut dx: Vec<f32> = Vec::with_capacity(if want_dx { g.n * plane } else { 0 });
-        let groups: Vec<(usize, &mut [MaybeUninit<f32>])> = if want_dx {
-            slabs(&mut dx.spare_capacity_mut()[..g.n * plane], plane, group_images)
-        } else {
-            (0..g.n).step_by(group_images).map(|n0| (n0, &mut [][..])).collect()
-        };
-        let sums = with_values(x, |xv| {
+        let mut tasks: Vec<BackwardTask> = Vec::new();
+        let dx_slabs =
+            if want_dx { slabs(&mut dx.spare_capacity_mut()[..g.n * plane], plane, group_images) } else { Vec::new() };
+        let mut dx_slabs = dx_slabs.into_iter();
+        for g0 in (0..g.n).step_by(group_images) {
+            let images = g0..(g0 + group_images).min(g.n);
+            if dx_apart {
+                tasks.push(BackwardTask::Dw(images));
+            } else {
+                tasks.push(BackwardTask::DwDx(images, dx_slabs.next().map_or(&mut [][..], |(_, slab)| slab)));
+            }
+        }
+        if dx_apart {
+            tasks.extend(dx_slabs.map(|(n0, slab)| BackwardTask::Dx(n0..(n0 + group_images).min(g.n), slab)));
+        }
+        let results = with_values(x, |xv| {
             with_values(grad, |gv| {
-                map_tasks(groups, |(g0, dx_group)| {
-                    let g_end = (g0 + group_images).min(g.n);
-                    let mut db = vec![0f32; if with_bias { o } else { 0 }];
-                    // written whole by the group's first chunk (no zeroed allocation first)
-                    let mut dw_t: Vec<f32> = Vec::with_capacity(kk * o);
-                    let lens = match dx_geom {
-                        Some(_) => [kk * chunk * p, g_t_len, o * chunk * p, k * k * o * chunk * hw, c * chunk * hw],
-                        None => [kk * chunk * p, g_t_len, o * chunk * p, 0, 0],
-                    };
-                    with_scratch(lens, |[cols, g_t, g_tt, g_cols, dx_prod]| {
-                        for n0 in (g0..g_end).step_by(chunk) {
-                            let gc = g.with_images(chunk.min(g_end - n0));
-                            let np = gc.n * p;
-                            let cols = &mut cols[..kk * np];
-                            // (the ResNet's convolutions have no bias: 1.4% of the `small` step
-                            // summed a gradient nobody used)
-                            if with_bias {
-                                for ni in 0..gc.n {
-                                    for (oc, d) in db.iter_mut().enumerate() {
-                                        *d += gv[((n0 + ni) * o + oc) * p..((n0 + ni) * o + oc + 1) * p]
-                                            .iter()
-                                            .sum::<f32>();
-                                    }
-                                }
-                            }
-                            // g_t (o, nc*p) from grad (nc, o, p): one image's gradient already is
-                            let g_t: &[f32] = if gc.n == 1 {
-                                &gv[n0 * o * p..(n0 + 1) * o * p]
-                            } else {
-                                let g_t = &mut g_t[..o * np];
-                                for ni in 0..gc.n {
-                                    for oc in 0..o {
-                                        let src = &gv[((n0 + ni) * o + oc) * p..((n0 + ni) * o + oc + 1) * p];
-                                        g_t[oc * np + ni * p..oc * np + (ni + 1) * p].copy_from_slice(src);
-                                    }
-                                }
-                                g_t
-                            };
-                            gc.im2col_into(&xv[n0 * plane..(n0 + gc.n) * plane], cols);
-                            let g_tt = &mut g_tt[..np * o];
-                            transpose_into(g_t, o, np, g_tt);
-                            // dW^T (kk, o) = (n0 > g0: +=) cols (kk, np) @ g^T (np, o)
-                            if n0 == g0 {
-                                matmul_uninit(kk, o, np, (cols, np, 1), (g_tt, o, 1), dw_t.spare_capacity_mut());
-                                // SAFETY: the product wrote all `kk * o` entries.
-                                unsafe { dw_t.set_len(kk * o) };
-                            } else {
-                                matmul_into(kk, o, np, (cols, np, 1), (g_tt, o, 1), &mut dw_t, true);
-                            }
-                            // the chunk's images' slab of `dx`, written whole below
-                            let dx_chunk: &mut [MaybeUninit<f32>] = if want_dx {
-                                &mut dx_group[(n0 - g0) * plane..(n0 - g0 + gc.n) * plane]
-                            } else {
-                                &mut [][..]
-                            };
-                            if let Some(tg) = dx_geom {
-                                // dx (c, nc*h*w) = W_flip (c, k*k*o) @ im2col(g padded by k-1-p)
-                                let tg = tg.with_images(gc.n);
-                                let (kko, nhw) = (k * k * o, gc.n * hw);
-                                let g_cols = &mut g_cols[..kko * nhw];
-                                tg.im2col_into(&gv[n0 * o * p..(n0 + gc.n) * o * p], g_cols);
-                                if gc.n == 1 {
-                                    matmul_uninit(c, hw, kko, (&w_flip, kko, 1), (g_cols, hw, 1), dx_chunk);
-                                } else {
-                                    let prod = &mut dx_prod[..c * nhw];
-                                    matmul(c, nhw, kko, (&w_flip, kko, 1), (g_cols, nhw, 1), prod);
-                                    // (c, nc, hw) -> (nc, c, hw)
-                                    for ni in 0..gc.n {
-                                        for ci in 0..c {
-                                            let dst = &mut dx_chunk[(ni * c + ci) * hw..(ni * c + ci + 1) * hw];
-                                            let src = &prod[ci * nhw + ni * hw..ci * nhw + (ni + 1) * hw];
-                                            dst.iter_mut().zip(src).for_each(|(d, &v)| {
-                                                d.write(v);
-                                            });
-                                        }
-                                    }
-                                }
-                            } else if want_dx {
-                                // dcols (kk, np) = W_mat^T (kk, o) @ g_t (o, np), into the columns' buffer
-                                matmul(kk, np, o, (&w_mat_t, o, 1), (g_t, np, 1), cols);
-                                gc.col2im_add(cols, init_slab(dx_chunk, plane, |_| 0.0));
-                            }
-                        }
-                    });
-                    // (a group has at least one chunk, so this only guards the invariant)
-                    dw_t.resize(kk * o, 0.0);
-                    (dw_t, db)
-                })
+                let pass =
+                    BackwardPass { g, o, k, chunk, xv, gv, with_bias, dx_geom, w_flip: &w_flip, w_mat_t: &w_mat_t };
+                map_tasks(tasks, |task| pass.run(task))
             })
         })??;
         if want_dx {
-            // SAFETY: the groups' slabs cover the first `g.n * plane` entries, and each chunk
+            // SAFETY: the tasks' slabs cover the first `g.n * plane` entries, and each chunk
             // wrote its images' slab whole (a product without accumulation, its copy, or zeros
             // and then col2im's sums).
             unsafe { dx.set_len(g.n * plane) };
         }
-        let (dw, db) = sum_group_grads(sums, o, c, k);
+        let (dw, db) = sum_group_grads(results.into_iter().flatten().collect(), o, c, k);
         let dev = x.device();
         let dx = if want_dx { Some(Tensor::from_vec(dx, (g.n, g.c, g.h, g.w), dev)?) } else { None };
         let db = if with_bias { Some(Tensor::from_vec(db, o, dev)?) } else { None };
         Ok((dx, Tensor::from_vec(dw, w.dims(), dev)?, db))
+    }
+}
+
+/// One task of a training convolution's backward pass ([`ConvOp::bwd_all`]), over a range of
+/// images that starts a chunk: a group's `dW` (and `db`) with its images' slab of `dx`, a
+/// group's `dW` alone, or one chunk's `dx` alone.
+enum BackwardTask<'d> {
+    DwDx(Range<usize>, &'d mut [MaybeUninit<f32>]),
+    Dw(Range<usize>),
+    Dx(Range<usize>, &'d mut [MaybeUninit<f32>]),
+}
+
+/// What the tasks of one training convolution's backward pass read: its geometry and kernel
+/// shape `(o, c, k, k)`, the backward chunk size, the input `x (n, c, h, w)` and the output
+/// gradient `(n, o, oh, ow)`, and the kernel as `dx` needs it (flipped for a stride-1
+/// convolution, whose `dx_geom` is then `Some`, else `W_mat^T`).
+struct BackwardPass<'a> {
+    g: Im2ColGeom,
+    o: usize,
+    k: usize,
+    chunk: usize,
+    xv: &'a [f32],
+    gv: &'a [f32],
+    with_bias: bool,
+    dx_geom: Option<Im2ColGeom>,
+    w_flip: &'a [f32],
+    w_mat_t: &'a [f32],
+}
+
+impl BackwardPass<'_> {
+    /// Output positions per image.
+    fn p(&self) -> usize {
+        self.g.oh * self.g.ow
+    }
+
+    /// Entries of the scratch a chunk's `dW` uses: its columns, its gradient as `(o, nc*p)`
+    /// (none for one-image chunks, read in place) and that gradient transposed.
+    fn dw_lens(&self) -> [usize; 3] {
+        let np = self.chunk * self.p();
+        [self.k * self.k * self.g.c * np, if self.chunk > 1 { self.o * np } else { 0 }, self.o * np]
+    }
+
+    /// Entries of the scratch a chunk's `dx` uses besides its gradient: the flipped kernel's
+    /// columns of the gradient and the product `(c, nc*h*w)`, or the columns' gradient.
+    fn dx_lens(&self) -> [usize; 2] {
+        let (k, hw) = (self.k, self.g.h * self.g.w);
+        match self.dx_geom {
+            Some(_) => [k * k * self.o * self.chunk * hw, self.g.c * self.chunk * hw],
+            None => [k * k * self.g.c * self.chunk * self.p(), 0],
+        }
+    }
+
+    /// A task's `(dW^T, db)` (none for a task of `dx` alone).
+    fn run(&self, task: BackwardTask) -> Option<(Vec<f32>, Vec<f32>)> {
+        let plane = self.g.c * self.g.h * self.g.w;
+        let [cols_len, g_t_len, g_tt_len] = self.dw_lens();
+        let [work_len, prod_len] = self.dx_lens();
+        match task {
+            BackwardTask::DwDx(images, dx_group) => {
+                let g0 = images.start;
+                let mut sums = self.empty_sums();
+                // (the columns' buffer holds the columns' gradient once `dW` has read it)
+                let lens = [cols_len, g_t_len, g_tt_len, if self.dx_geom.is_some() { work_len } else { 0 }, prod_len];
+                with_scratch(lens, |[cols, g_t_buf, g_tt, g_cols, prod]| {
+                    for n0 in images.clone().step_by(self.chunk) {
+                        let nc = self.chunk.min(images.end - n0);
+                        let g_t = self.grad_t(n0, nc, g_t_buf);
+                        self.add_dw(n0, nc, g_t, cols, g_tt, &mut sums);
+                        let work = if self.dx_geom.is_some() { &mut *g_cols } else { &mut *cols };
+                        let dx_chunk: &mut [MaybeUninit<f32>] = if dx_group.is_empty() {
+                            &mut [][..]
+                        } else {
+                            &mut dx_group[(n0 - g0) * plane..(n0 - g0 + nc) * plane]
+                        };
+                        self.write_dx(n0, nc, g_t, work, prod, dx_chunk);
+                    }
+                });
+                Some(self.finish_sums(sums))
+            }
+            BackwardTask::Dw(images) => {
+                let mut sums = self.empty_sums();
+                with_scratch([cols_len, g_t_len, g_tt_len], |[cols, g_t_buf, g_tt]| {
+                    for n0 in images.clone().step_by(self.chunk) {
+                        let nc = self.chunk.min(images.end - n0);
+                        let g_t = self.grad_t(n0, nc, g_t_buf);
+                        self.add_dw(n0, nc, g_t, cols, g_tt, &mut sums);
+                    }
+                });
+                Some(self.finish_sums(sums))
+            }
+            BackwardTask::Dx(images, slab) => {
+                let g_t_len = if self.dx_geom.is_some() { 0 } else { g_t_len };
+                with_scratch([work_len, g_t_len, prod_len], |[work, g_t_buf, prod]| {
+                    for n0 in images.clone().step_by(self.chunk) {
+                        let nc = self.chunk.min(images.end - n0);
+                        let g_t: &[f32] = if self.dx_geom.is_some() { &[] } else { self.grad_t(n0, nc, g_t_buf) };
+                        let at = (n0 - images.start) * plane;
+                        self.write_dx(n0, nc, g_t, work, prod, &mut slab[at..at + nc * plane]);
+                    }
+                });
+                None
+            }
+        }
+    }
+
+    /// A group's running `(dW^T, db)` before its first chunk: `dW^T` empty (its first chunk's
+    /// product writes it whole, no zeroed allocation first), `db` zeros.
+    fn empty_sums(&self) -> (Vec<f32>, Vec<f32>) {
+        let kk = self.k * self.k * self.g.c;
+        (Vec::with_capacity(kk * self.o), vec![0f32; if self.with_bias { self.o } else { 0 }])
+    }
+
+    /// A group's `(dW^T, db)` after its last chunk.
+    fn finish_sums(&self, (mut dw_t, db): (Vec<f32>, Vec<f32>)) -> (Vec<f32>, Vec<f32>) {
+        // (a group has at least one chunk, so this only guards the invariant)
+        dw_t.resize(self.k * self.k * self.g.c * self.o, 0.0);
+        (dw_t, db)
+    }
+
+    /// The gradient of images `n0..n0 + nc` as `(o, nc*p)`: one image's gradient already is
+    /// (read in place), more are copied into `buf`.
+    fn grad_t<'b>(&'b self, n0: usize, nc: usize, buf: &'b mut [f32]) -> &'b [f32] {
+        let (o, p, gv) = (self.o, self.p(), self.gv);
+        if nc == 1 {
+            return &gv[n0 * o * p..(n0 + 1) * o * p];
+        }
+        let np = nc * p;
+        let g_t = &mut buf[..o * np];
+        for ni in 0..nc {
+            for oc in 0..o {
+                let src = &gv[((n0 + ni) * o + oc) * p..((n0 + ni) * o + oc + 1) * p];
+                g_t[oc * np + ni * p..oc * np + (ni + 1) * p].copy_from_slice(src);
+            }
+        }
+        g_t
+    }
+
+    /// Adds the chunk of images `n0..n0 + nc` (its gradient `g_t (o, nc*p)`) into a group's
+    /// `(dW^T (k*k*c, o), db)`: the first chunk's product writes `dW^T`, later ones add to it.
+    fn add_dw(
+        &self,
+        n0: usize,
+        nc: usize,
+        g_t: &[f32],
+        cols: &mut [f32],
+        g_tt: &mut [f32],
+        (dw_t, db): &mut (Vec<f32>, Vec<f32>),
+    ) {
+        let (o, p, gv) = (self.o, self.p(), self.gv);
+        let (kk, np) = (self.k * self.k * self.g.c, nc * p);
+        let plane = self.g.c * self.g.h * self.g.w;
+        // (the ResNet's convolutions have no bias: 1.4% of the `small` step summed a gradient
+        // nobody used)
+        if self.with_bias {
+            for ni in 0..nc {
+                for (oc, d) in db.iter_mut().enumerate() {
+                    *d += gv[((n0 + ni) * o + oc) * p..((n0 + ni) * o + oc + 1) * p].iter().sum::<f32>();
+                }
+            }
+        }
+        let cols = &mut cols[..kk * np];
+        self.g.with_images(nc).im2col_into(&self.xv[n0 * plane..(n0 + nc) * plane], cols);
+        let g_tt = &mut g_tt[..np * o];
+        transpose_into(g_t, o, np, g_tt);
+        // dW^T (kk, o) = (after the first chunk: +=) cols (kk, np) @ g^T (np, o)
+        if dw_t.is_empty() {
+            matmul_uninit(kk, o, np, (cols, np, 1), (g_tt, o, 1), dw_t.spare_capacity_mut());
+            // SAFETY: the product wrote all `kk * o` entries.
+            unsafe { dw_t.set_len(kk * o) };
+        } else {
+            matmul_into(kk, o, np, (cols, np, 1), (g_tt, o, 1), dw_t, true);
+        }
+    }
+
+    /// Writes `dx` of the chunk of images `n0..n0 + nc` whole into `dx_chunk` (their slab):
+    /// for a stride-1 convolution the flipped kernel's convolution of the gradient (through
+    /// `work` as its columns and `prod`), else `col2im(W_mat^T @ g_t)` (`work` holding the
+    /// columns' gradient). Nothing when `x` needs no gradient (an empty slab).
+    fn write_dx(
+        &self,
+        n0: usize,
+        nc: usize,
+        g_t: &[f32],
+        work: &mut [f32],
+        prod: &mut [f32],
+        dx_chunk: &mut [MaybeUninit<f32>],
+    ) {
+        if dx_chunk.is_empty() {
+            return;
+        }
+        let (o, k, c, p) = (self.o, self.k, self.g.c, self.p());
+        let (hw, plane) = (self.g.h * self.g.w, self.g.c * self.g.h * self.g.w);
+        if let Some(tg) = self.dx_geom {
+            // dx (c, nc*h*w) = W_flip (c, k*k*o) @ im2col(g padded by k-1-p)
+            let tg = tg.with_images(nc);
+            let (kko, nhw) = (k * k * o, nc * hw);
+            let g_cols = &mut work[..kko * nhw];
+            tg.im2col_into(&self.gv[n0 * o * p..(n0 + nc) * o * p], g_cols);
+            if nc == 1 {
+                matmul_uninit(c, hw, kko, (self.w_flip, kko, 1), (g_cols, hw, 1), dx_chunk);
+            } else {
+                let prod = &mut prod[..c * nhw];
+                matmul(c, nhw, kko, (self.w_flip, kko, 1), (g_cols, nhw, 1), prod);
+                // (c, nc, hw) -> (nc, c, hw)
+                for ni in 0..nc {
+                    for ci in 0..c {
+                        let dst = &mut dx_chunk[(ni * c + ci) * hw..(ni * c + ci + 1) * hw];
+                        let src = &prod[ci * nhw + ni * hw..ci * nhw + (ni + 1) * hw];
+                        dst.iter_mut().zip(src).for_each(|(d, &v)| {
+                            d.write(v);
+                        });
+                    }
+                }
+            }
+        } else {
+            // dcols (kk, np) = W_mat^T (kk, o) @ g_t (o, np), into the work buffer
+            let (kk, np) = (k * k * c, nc * p);
+            let dcols = &mut work[..kk * np];
+            matmul(kk, np, o, (self.w_mat_t, o, 1), (g_t, np, 1), dcols);
+            self.g.with_images(nc).col2im_add(dcols, init_slab(dx_chunk, plane, |_| 0.0));
+        }
     }
 }
 
@@ -1373,7 +1546,9 @@ mod tests {
         // 40 one-image chunks in 14 groups (13 of three chunks, one of one), with a bias; a
         // stride-2 convolution (col2im's input gradient) in chunks of several images; a kernel
         // gradient larger than DW_CACHE_FLOATS on 4x4 maps, whose backward pass takes chunks
-        // of 16 images (16 and 5) where the forward pass takes one
+        // of 16 images (16 and 5) where the forward pass takes one. The second and the last
+        // have one chunk per group, so on several threads their `dx` runs in tasks apart from
+        // `dW` (on one thread in the groups' tasks): the same bits either way.
         for (n, c, o, k, s, p, h, w, bias) in [
             (40, 16, 8, 3, 1, 1, 16, 16, true),
             (37, 8, 4, 3, 2, 1, 16, 16, false),
