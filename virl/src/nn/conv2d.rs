@@ -21,8 +21,10 @@
 //! rayon's pool when it has several threads, each on one thread: the forward pass's chunks
 //! write their own slabs of the output; the backward pass's chunks form at most 16 groups
 //! (fixed by the shapes, not by the thread count), each accumulating its own `dW` in the
-//! product and writing its images' `dx`, and the groups' `dW` are added in group order, so
-//! the numbers are the same on any machine. Every matrix product reads
+//! product and writing its images' `dx` (where every group is one chunk, on several threads
+//! each chunk's `dx` is a task of its own beside the groups' `dW`: the same products), and the
+//! groups' `dW` are added in group order, then transposed to `(o, c, k, k)` in blocks of 16
+//! channels, so the numbers are the same on any machine. Every matrix product reads
 //! row-major operands (`dW^T = cols @ g^T`, `dcols = W^T @ g` with `W^T` and `g^T` copied
 //! transposed), which the gemm crate runs faster than strided, transposed ones; a stride-1
 //! convolution's `dx` is the convolution of `g` with the flipped kernel (no col2im). An input without
@@ -476,6 +478,13 @@ fn kernel_rows(
     Some(m)
 }
 
+/// Output channels the kernel gradient's final transpose ([`sum_group_grads`]) writes per pass
+/// over `dW^T`: 16 floats, one 64-byte cache line of each of its rows. One channel per pass
+/// read each line up to 16 times, across the whole of `dW^T` (9.4 MB at the `paper` preset's
+/// last stage); blocks of 16 took the transposes of a `paper` step from 71 to 50 ms on a Zen 3
+/// (one thread), and 2.4x less time than blocks of 64 on a Zen 5.
+const DW_T_BLOCK: usize = 16;
+
 /// The groups' `(dW^T (k*k*c, o), db)` of a convolution's backward pass added in group order
 /// (zeros when there is no group), and `dW` in the kernel's layout `(o, c, k, k)`.
 fn sum_group_grads(sums: Vec<(Vec<f32>, Vec<f32>)>, o: usize, c: usize, k: usize) -> (Vec<f32>, Vec<f32>) {
@@ -494,13 +503,19 @@ fn sum_group_grads(sums: Vec<(Vec<f32>, Vec<f32>)>, o: usize, c: usize, k: usize
     for (_, db_g) in &rest {
         db.iter_mut().zip(db_g).for_each(|(a, b)| *a += b);
     }
-    // (k*k*c, o) -> (o, c, k, k), output channels in parallel
+    // (k*k*c, o) -> (o, c, k, k), in blocks of DW_T_BLOCK output channels (a cache line of each
+    // row of dW^T, read once), blocks in parallel
     let mut dw = Vec::with_capacity(o * kk);
-    map_tasks(slabs(&mut dw.spare_capacity_mut()[..o * kk], kk, planes_per_task(kk)), |(oc0, slab)| {
-        for (oc, row) in (oc0..).zip(slab.chunks_mut(kk.max(1))) {
-            for (ci, taps) in row.chunks_mut((k * k).max(1)).enumerate() {
-                for (t, d) in taps.iter_mut().enumerate() {
-                    d.write(dw_t[(t * c + ci) * o + oc]);
+    let rows_per_task = planes_per_task(kk).next_multiple_of(DW_T_BLOCK);
+    map_tasks(slabs(&mut dw.spare_capacity_mut()[..o * kk], kk, rows_per_task), |(oc0, slab)| {
+        for (b, block) in slab.chunks_mut((kk * DW_T_BLOCK).max(1)).enumerate() {
+            let (ob, nb) = (oc0 + b * DW_T_BLOCK, block.len() / kk.max(1));
+            for ci in 0..c {
+                for t in 0..k * k {
+                    let src = &dw_t[(t * c + ci) * o + ob..][..nb];
+                    for (j, &v) in src.iter().enumerate() {
+                        block[j * kk + ci * k * k + t].write(v);
+                    }
                 }
             }
         }
@@ -1548,11 +1563,12 @@ mod tests {
         // gradient larger than DW_CACHE_FLOATS on 4x4 maps, whose backward pass takes chunks
         // of 16 images (16 and 5) where the forward pass takes one. The second and the last
         // have one chunk per group, so on several threads their `dx` runs in tasks apart from
-        // `dW` (on one thread in the groups' tasks): the same bits either way.
+        // `dW` (on one thread in the groups' tasks): the same bits either way. 21 output
+        // channels end `dW`'s transpose on a part block (`DW_T_BLOCK`).
         for (n, c, o, k, s, p, h, w, bias) in [
             (40, 16, 8, 3, 1, 1, 16, 16, true),
             (37, 8, 4, 3, 2, 1, 16, 16, false),
-            (3, 4, 5, 3, 1, 1, 6, 7, true),
+            (3, 4, 21, 3, 1, 1, 6, 7, true),
             (21, 176, 176, 3, 1, 1, 4, 4, false),
         ] {
             let x = Var::randn(0f32, 1f32, (n, c, h, w), dev).unwrap();
