@@ -11,6 +11,8 @@ mod graph_transformer;
 mod interaction_network;
 mod interpolate_bilinear;
 mod linear;
+#[cfg(target_arch = "x86_64")]
+mod matmul_avx512;
 mod object_decoder;
 mod parallel_tasks;
 mod resnet;

@@ -346,7 +346,9 @@ impl FoldedConv {
 }
 
 /// `c (m, n) = a (m, k) @ b (k, n)`, `c` row-major, `a` and `b` given as (values, row stride,
-/// column stride); on candle's thread count.
+/// column stride); on candle's thread count. Through the `gemm` crate's AVX2 kernels, or on a
+/// CPU with AVX-512F through `matmul_avx512` (products of at least 8 columns and 32K
+/// multiply-adds), which sums as they do: the same bits.
 pub(crate) fn matmul(
     m: usize,
     n: usize,
@@ -431,8 +433,27 @@ unsafe fn matmul_raw(
     assert!(a.0.len() >= last(m, k, a.1, a.2) && b.0.len() >= last(k, n, b.1, b.2), "matmul: buffers too small");
     let threads = product_threads();
     let parallelism = if threads > 1 { gemm::Parallelism::Rayon(threads) } else { gemm::Parallelism::None };
+    #[cfg(target_arch = "x86_64")]
+    let avx512 = super::matmul_avx512::available() && super::matmul_avx512::worth_it(m, n, k.min(MATMUL_K_BLOCK));
     for (k0, kb) in matmul_k_blocks(k) {
         let read_c = accumulate || k0 > 0;
+        #[cfg(target_arch = "x86_64")]
+        if avx512 {
+            // SAFETY: as for `gemm` below (the same operands and output); AVX-512F is present.
+            unsafe {
+                super::matmul_avx512::block_product(
+                    m,
+                    n,
+                    kb,
+                    (a.0.as_ptr().add(k0 * a.2), a.1, a.2),
+                    (b.0.as_ptr().add(k0 * b.1), b.1, b.2),
+                    c,
+                    read_c,
+                    threads,
+                )
+            };
+            continue;
+        }
         // SAFETY: every index the strides reach lies inside its buffer (checked above; block
         // `k0..k0 + kb` starts at column `k0` of `a` and row `k0` of `b`); `c` is read only
         // when accumulating or after the first block, within its `m * n` entries (the caller's
