@@ -38,7 +38,8 @@ pub(crate) fn available() -> bool {
     })
 }
 
-/// Whether a product is worth packing: below this many multiply-adds `gemm` is as fast.
+/// Whether a product goes through the kernel: at least 4 rows, 8 columns and 32K multiply-adds.
+/// (A threshold set by hand, not tuned: below it packing weighs more against the products.)
 pub(crate) fn worth_it(m: usize, n: usize, k: usize) -> bool {
     m >= 4 && n >= 8 && m * n * k >= 1 << 15
 }
