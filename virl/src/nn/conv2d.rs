@@ -457,16 +457,16 @@ const KERNEL_TASK_ENTRIES: usize = 1 << 18;
 /// A kernel of `len` entries rearranged into rows of `row_len`: `write_row(r, row)` writes
 /// row `r` whole, rows in tasks of about [`KERNEL_TASK_ENTRIES`] (in parallel when there are
 /// threads: at the `paper` preset's last stage one rearrangement is 2.4M entries, serial on
-/// the calling thread before). `None` for an empty kernel.
+/// the calling thread before). Empty for an empty kernel.
 fn kernel_rows(
     len: usize,
     row_len: usize,
     write_row: impl Fn(usize, &mut [MaybeUninit<f32>]) + Sync + Send,
-) -> Option<Vec<f32>> {
-    if len == 0 || row_len == 0 {
-        return None;
-    }
+) -> Vec<f32> {
     let mut m = Vec::with_capacity(len);
+    if len == 0 || row_len == 0 {
+        return m;
+    }
     let rows_per_task = (KERNEL_TASK_ENTRIES / row_len).max(1);
     map_tasks(slabs(&mut m.spare_capacity_mut()[..len], row_len, rows_per_task), |(r0, slab)| {
         for (r, row) in (r0..).zip(slab.chunks_mut(row_len)) {
@@ -475,7 +475,7 @@ fn kernel_rows(
     });
     // SAFETY: the slabs cover the first `len` entries, and `write_row` writes each row whole.
     unsafe { m.set_len(len) };
-    Some(m)
+    m
 }
 
 /// Output channels the kernel gradient's final transpose ([`sum_group_grads`]) writes per pass
@@ -646,7 +646,7 @@ impl WindowedConvOp {
             candle_core::bail!("conv: input of {} values, kernel {w_shape:?}, expected {g:?}", x.len());
         }
         let (kk, p, plane) = (k * k * c, g.oh * g.ow, g.c * g.h * g.w);
-        let w_mat = ConvOp(g).w_mat(w, o);
+        let w_mat = ConvOp(g).w_mat(w);
         let per_group = Self::images_per_group(g.n);
         let len = g.n * o * p;
         // Each group writes its images' slab of the output whole: the bias (or zero) and then
@@ -809,17 +809,15 @@ impl CustomOp3 for WindowedConvOp {
 
 impl ConvOp {
     /// The kernel `(o, c, k, k)` as the rows' order: `(o, k*k*c)`.
-    fn w_mat(&self, w: &[f32], o: usize) -> Vec<f32> {
+    fn w_mat(&self, w: &[f32]) -> Vec<f32> {
         let Im2ColGeom { c, k, .. } = self.0;
-        let kk = k * k * c;
-        kernel_rows(w.len(), kk, |oc, row| {
+        kernel_rows(w.len(), k * k * c, |oc, row| {
             for ci in 0..c {
                 for t in 0..k * k {
                     row[t * c + ci].write(w[(oc * c + ci) * k * k + t]);
                 }
             }
         })
-        .unwrap_or_else(|| vec![0f32; o * kk])
     }
 
     /// The kernel of a stride-1 convolution's input gradient: `W_flip (c, k*k*o)` with
@@ -836,7 +834,6 @@ impl ConvOp {
                 }
             }
         })
-        .unwrap_or_else(|| vec![0f32; taps * o * c])
     }
 
     /// The transpose of [`ConvOp::w_mat`]: `(k*k*c, o)`, row-major.
@@ -848,7 +845,6 @@ impl ConvOp {
                 d.write(w[(oc * c + ci) * k * k + t]);
             }
         })
-        .unwrap_or_else(|| vec![0f32; w.len()])
     }
 
     pub(crate) fn fwd(
@@ -864,7 +860,7 @@ impl ConvOp {
             candle_core::bail!("conv: input of {} values, kernel {w_shape:?}, expected {g:?}", x.len());
         }
         let (kk, p, plane) = (g.k * g.k * g.c, g.oh * g.ow, g.c * g.h * g.w);
-        let w_mat = self.w_mat(w, o);
+        let w_mat = self.w_mat(w);
         let chunk = g.images_per_chunk();
         let total = g.n * o * p;
         // Each chunk of images writes its own slab of the output, (nc, o, p), in parallel when
@@ -954,12 +950,8 @@ impl ConvOp {
             if want_dx { slabs(&mut dx.spare_capacity_mut()[..g.n * plane], plane, group_images) } else { Vec::new() };
         let mut dx_slabs = dx_slabs.into_iter();
         for g0 in (0..g.n).step_by(group_images) {
-            let images = g0..(g0 + group_images).min(g.n);
-            if dx_apart {
-                tasks.push(BackwardTask::Dw(images));
-            } else {
-                tasks.push(BackwardTask::DwDx(images, dx_slabs.next().map_or(&mut [][..], |(_, slab)| slab)));
-            }
+            let slab = if dx_apart { None } else { dx_slabs.next().map(|(_, slab)| slab) };
+            tasks.push(BackwardTask::Group(g0..(g0 + group_images).min(g.n), slab.unwrap_or(&mut [][..])));
         }
         if dx_apart {
             tasks.extend(dx_slabs.map(|(n0, slab)| BackwardTask::Dx(n0..(n0 + group_images).min(g.n), slab)));
@@ -986,11 +978,10 @@ impl ConvOp {
 }
 
 /// One task of a training convolution's backward pass ([`ConvOp::bwd_all`]), over a range of
-/// images that starts a chunk: a group's `dW` (and `db`) with its images' slab of `dx`, a
-/// group's `dW` alone, or one chunk's `dx` alone.
+/// images that starts a chunk: a group's `dW` (and `db`) with its images' slab of `dx` (empty:
+/// no `dx` here), or one chunk's `dx` alone.
 enum BackwardTask<'d> {
-    DwDx(Range<usize>, &'d mut [MaybeUninit<f32>]),
-    Dw(Range<usize>),
+    Group(Range<usize>, &'d mut [MaybeUninit<f32>]),
     Dx(Range<usize>, &'d mut [MaybeUninit<f32>]),
 }
 
@@ -1040,10 +1031,12 @@ impl BackwardPass<'_> {
         let [cols_len, g_t_len, g_tt_len] = self.dw_lens();
         let [work_len, prod_len] = self.dx_lens();
         match task {
-            BackwardTask::DwDx(images, dx_group) => {
+            BackwardTask::Group(images, dx_group) => {
                 let g0 = images.start;
                 let mut sums = self.empty_sums();
-                // (the columns' buffer holds the columns' gradient once `dW` has read it)
+                // `dx`'s own scratch only where the group writes `dx` (the columns' buffer holds
+                // the columns' gradient once `dW` has read it)
+                let [work_len, prod_len] = if dx_group.is_empty() { [0, 0] } else { [work_len, prod_len] };
                 let lens = [cols_len, g_t_len, g_tt_len, if self.dx_geom.is_some() { work_len } else { 0 }, prod_len];
                 with_scratch(lens, |[cols, g_t_buf, g_tt, g_cols, prod]| {
                     for n0 in images.clone().step_by(self.chunk) {
@@ -1057,17 +1050,6 @@ impl BackwardPass<'_> {
                             &mut dx_group[(n0 - g0) * plane..(n0 - g0 + nc) * plane]
                         };
                         self.write_dx(n0, nc, g_t, work, prod, dx_chunk);
-                    }
-                });
-                Some(self.finish_sums(sums))
-            }
-            BackwardTask::Dw(images) => {
-                let mut sums = self.empty_sums();
-                with_scratch([cols_len, g_t_len, g_tt_len], |[cols, g_t_buf, g_tt]| {
-                    for n0 in images.clone().step_by(self.chunk) {
-                        let nc = self.chunk.min(images.end - n0);
-                        let g_t = self.grad_t(n0, nc, g_t_buf);
-                        self.add_dw(n0, nc, g_t, cols, g_tt, &mut sums);
                     }
                 });
                 Some(self.finish_sums(sums))

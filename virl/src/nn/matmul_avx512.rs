@@ -25,10 +25,9 @@ use std::sync::OnceLock;
 
 use rayon::prelude::*;
 
-/// Floats in a register.
+/// Floats in a register. A tile has at most 12 rows of two registers: 24 accumulators of the
+/// 32 registers.
 const LANES: usize = 16;
-/// The most rows of a tile: 12 rows of two registers are 24 accumulators of the 32 registers.
-const MAX_ROWS: usize = 12;
 
 /// Whether [`block_product`] runs here: the CPU has AVX-512F and `VIRL_MATMUL` is not `gemm`.
 pub(crate) fn available() -> bool {
@@ -127,9 +126,9 @@ fn panel<const ROWS: usize, const REGS: usize, const PACKED: bool>(job: &Job<'_>
     let (r0, h, nr) = (panel * ROWS, (m - panel * ROWS).min(ROWS), REGS * LANES);
     // row `r` of the tile: row `r0 + r` of `a` (the last row again past `m`: computed, not
     // written), or row `r` of the packed panel
-    let a_rows: [*const f32; MAX_ROWS] = std::array::from_fn(|r| {
+    let a_rows: [*const f32; ROWS] = std::array::from_fn(|r| {
         if PACKED {
-            job.pa[panel * ROWS * k + r.min(ROWS - 1)..].as_ptr()
+            job.pa[panel * ROWS * k + r..].as_ptr()
         } else {
             // SAFETY: row `r0 + min(r, h - 1) < m` of `a` (the caller's contract).
             unsafe { job.a.0.add((r0 + r.min(h - 1)) * job.a.1) }
@@ -142,7 +141,7 @@ fn panel<const ROWS: usize, const REGS: usize, const PACKED: bool>(job: &Job<'_>
         // reach `k` columns of `a` or of the packed panel.
         unsafe {
             let out = (job.c as *mut f32).add(r0 * n + c0);
-            tile::<ROWS, REGS, PACKED>(k, &a_rows, b_panel.as_ptr(), out, n, h, (n - c0).min(nr), job.read_c)
+            tile::<ROWS, REGS, PACKED>(k, a_rows, b_panel.as_ptr(), out, n, h, (n - c0).min(nr), job.read_c)
         }
     }
 }
@@ -202,13 +201,13 @@ unsafe fn pack_a(m: usize, k: usize, rows: usize, a: (*const f32, usize, usize),
 /// stride `ldc`), added when `read_c`.
 ///
 /// # Safety
-/// AVX-512F present; each of the first `ROWS` row pointers valid for `k` columns, `b` for
+/// AVX-512F present; each row pointer valid for `k` columns, `b` for
 /// `k * REGS * 16` floats; `c` valid for the `h x w` entries (initialised when `read_c`).
 #[target_feature(enable = "avx512f")]
 #[allow(clippy::too_many_arguments)]
 unsafe fn tile<const ROWS: usize, const REGS: usize, const PACKED: bool>(
     k: usize,
-    a_rows: &[*const f32; MAX_ROWS],
+    a_rows: [*const f32; ROWS],
     b: *const f32,
     c: *mut f32,
     ldc: usize,
@@ -217,7 +216,6 @@ unsafe fn tile<const ROWS: usize, const REGS: usize, const PACKED: bool>(
     read_c: bool,
 ) {
     let acs = if PACKED { ROWS } else { 1 };
-    let a_rows: [*const f32; ROWS] = std::array::from_fn(|r| a_rows[r]);
     let mut acc = [[_mm512_setzero_ps(); REGS]; ROWS];
     for t in 0..k {
         // SAFETY: `t < k` (the rows' and the panel's lengths).
