@@ -9,12 +9,19 @@
 //! of a step's time. Setting
 //! the trim threshold to its maximum keeps the freed memory in the heap for the next
 //! allocation; the mmap threshold is fixed at glibc's maximum (32 MiB) with it, since setting
-//! either turns glibc's dynamic threshold off. It
+//! either turns glibc's dynamic threshold off. Blocks above that threshold would still be
+//! mmapped and unmapped at every step (the `paper` preset's activations and im2col columns are
+//! 50-150 MB), so `M_MMAP_MAX` is set to 0 as well: the main arena serves them from the heap,
+//! which keeps them. On a 2-core Zen 5 that took the `paper` training step at 2 threads from
+//! 9.51 to 11.5 frames/s (medians of 5 paired rounds; each unmap of a block the other thread
+//! touched costs a TLB shootdown), with the same peak RSS (about 1 GB). Glibc's other arenas
+//! (those of rayon's workers) still map a block larger than their 64 MiB heaps. It
 //! changes no result, only how much freed memory the process keeps (the step's own peak, at
 //! most). A no-op outside Linux with glibc; the binaries call it first thing (the `virl` tool,
 //! `examples/encoder_speed.rs`). A library that embeds `virl` decides for its own process.
 
-/// Raises glibc's `M_TRIM_THRESHOLD` to its maximum (see the module docs). Returns whether the
+/// Raises glibc's `M_TRIM_THRESHOLD` to its maximum and stops the main arena's mmaps (see the
+/// module docs). Returns whether the
 /// setting was applied (always `false` off glibc).
 pub fn keep_freed_heap_memory() -> bool {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
@@ -27,6 +34,7 @@ pub fn keep_freed_heap_memory() -> bool {
         unsafe {
             libc::mallopt(libc::M_MMAP_THRESHOLD, MMAP_THRESHOLD_MAX) == 1
                 && libc::mallopt(libc::M_TRIM_THRESHOLD, libc::c_int::MAX) == 1
+                && libc::mallopt(libc::M_MMAP_MAX, 0) == 1
         }
     }
     #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
