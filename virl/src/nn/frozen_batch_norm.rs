@@ -231,8 +231,8 @@ impl AffineAct {
 }
 
 /// One plane's backward pass: `m`, the gradient through the ReLU (candle's: 1 where the input
-/// is >= 0), into `gx`, and into `gres` (the residual's gradient) when there is one; then
-/// `(sum m x, sum m)` returned and `gx` scaled to `m * scale` ([`scale_and_moments`]).
+/// is >= 0), into `gres` (the residual's gradient) when there is one and as `m * scale` into
+/// `gx`; returns `(sum m x, sum m)`. One pass over the plane ([`moments_pass`]).
 #[allow(clippy::too_many_arguments)]
 fn plane_grads(
     relu: bool,
@@ -248,55 +248,78 @@ fn plane_grads(
     assert!(xp.len() == len && gp.len() == len && rp.is_none_or(|r| r.len() == len));
     assert!(gres.as_ref().is_none_or(|r| r.len() == len));
     // one loop per case, without a branch on the options inside
-    match (relu, rp) {
-        (true, Some(r)) => {
-            for (((d, &xi), &ri), &gi) in gx.iter_mut().zip(xp).zip(r).zip(gp) {
-                d.write(if xi * scale + shift + ri < 0.0 { 0.0 } else { gi });
-            }
-        }
-        (true, None) => {
-            for ((d, &xi), &gi) in gx.iter_mut().zip(xp).zip(gp) {
-                d.write(if xi * scale + shift < 0.0 { 0.0 } else { gi });
-            }
-        }
-        (false, _) => {
-            for (d, &gi) in gx.iter_mut().zip(gp) {
-                d.write(gi);
-            }
-        }
+    match (relu, rp, gres) {
+        (true, Some(r), Some(gr)) => moments_pass::<RELU_RES, true>(xp, r, gp, scale, shift, gx, gr),
+        (true, Some(r), None) => moments_pass::<RELU_RES, false>(xp, r, gp, scale, shift, gx, &mut []),
+        (true, None, Some(gr)) => moments_pass::<RELU, true>(xp, &[], gp, scale, shift, gx, gr),
+        (true, None, None) => moments_pass::<RELU, false>(xp, &[], gp, scale, shift, gx, &mut []),
+        (false, _, Some(gr)) => moments_pass::<IDENTITY, true>(xp, &[], gp, scale, shift, gx, gr),
+        (false, _, None) => moments_pass::<IDENTITY, false>(xp, &[], gp, scale, shift, gx, &mut []),
     }
-    // SAFETY: every entry of `gx` was written just above (the zips run over `len` entries:
-    // `xp`, `gp` and the residual's plane are as long as `gx`, asserted).
-    let m = unsafe { std::slice::from_raw_parts_mut(gx.as_mut_ptr().cast::<f32>(), len) };
-    if let Some(gr) = gres {
-        for (d, &v) in gr.iter_mut().zip(m.iter()) {
-            d.write(v);
-        }
-    }
-    scale_and_moments(m, xp, scale)
 }
 
-/// Returns `(sum m x, sum m)` over a plane and scales `m` by `scale` in place. The sums run in
-/// eight interleaved lanes (entry `i` into lane `i % 8`, then the lanes in turn: a fixed
-/// order), which the compiler vectorises; one running sum per plane was a chain of dependent
-/// additions, 3.6% of the `small` training step.
-fn scale_and_moments(m: &mut [f32], x: &[f32], scale: f32) -> (f32, f32) {
+/// [`moments_pass`]'s `m`: the gradient where `x * scale + shift + residual >= 0`, zero elsewhere.
+const RELU_RES: u8 = 0;
+/// [`moments_pass`]'s `m`: the gradient where `x * scale + shift >= 0`, zero elsewhere.
+const RELU: u8 = 1;
+/// [`moments_pass`]'s `m`: the gradient itself (no ReLU).
+const IDENTITY: u8 = 2;
+
+/// Writes `m` (as `M` says, from `x`, the residual `r` and the gradient `g`) into `gres` when
+/// `GRES` and `m * scale` into `gx`, and returns `(sum m x, sum m)`. The sums run in eight
+/// interleaved lanes (entry `i` into lane `i % 8`, then the lanes in turn: a fixed order),
+/// which the compiler vectorises; one running sum per plane was a chain of dependent additions,
+/// 3.6% of the `small` training step. One pass reads each input once and writes each output
+/// once (three passes, `m` written, copied and then scaled, were 6.2% of the `small` step on
+/// 1 thread); the values and sums are those of the three passes.
+#[inline(always)]
+fn moments_pass<const M: u8, const GRES: bool>(
+    x: &[f32],
+    r: &[f32],
+    g: &[f32],
+    scale: f32,
+    shift: f32,
+    gx: &mut [MaybeUninit<f32>],
+    gres: &mut [MaybeUninit<f32>],
+) -> (f32, f32) {
     const LANES: usize = 8;
+    let len = gx.len();
+    let m_at = |xi: f32, ri: f32, gi: f32| match M {
+        RELU_RES if xi * scale + shift + ri < 0.0 => 0.0,
+        RELU if xi * scale + shift < 0.0 => 0.0,
+        _ => gi,
+    };
     let (mut sx, mut s1) = ([0f32; LANES], [0f32; LANES]);
-    let mut mc = m.chunks_exact_mut(LANES);
-    let mut xc = x.chunks_exact(LANES);
-    for (mm, xx) in (&mut mc).zip(&mut xc) {
+    let full = len - len % LANES;
+    for i0 in (0..full).step_by(LANES) {
+        let xs: &[f32; LANES] = x[i0..i0 + LANES].try_into().expect("eight lanes");
+        let gs: &[f32; LANES] = g[i0..i0 + LANES].try_into().expect("eight lanes");
+        let rs: &[f32; LANES] =
+            if M == RELU_RES { r[i0..i0 + LANES].try_into().expect("eight lanes") } else { &[0.0; LANES] };
+        let gxs: &mut [MaybeUninit<f32>; LANES] = (&mut gx[i0..i0 + LANES]).try_into().expect("eight lanes");
+        let mut ms = [0f32; LANES];
         for k in 0..LANES {
-            sx[k] += mm[k] * xx[k];
-            s1[k] += mm[k];
-            mm[k] *= scale;
+            let m = m_at(xs[k], rs[k], gs[k]);
+            sx[k] += m * xs[k];
+            s1[k] += m;
+            gxs[k].write(m * scale);
+            ms[k] = m;
+        }
+        if GRES {
+            for (d, &m) in gres[i0..i0 + LANES].iter_mut().zip(&ms) {
+                d.write(m);
+            }
         }
     }
     // the tail (the whole plane of a map smaller than 3x3) in lanes too
-    for (k, (mm, &xx)) in mc.into_remainder().iter_mut().zip(xc.remainder()).enumerate() {
-        sx[k] += *mm * xx;
-        s1[k] += *mm;
-        *mm *= scale;
+    for (k, i) in (full..len).enumerate() {
+        let m = m_at(x[i], if M == RELU_RES { r[i] } else { 0.0 }, g[i]);
+        sx[k] += m * x[i];
+        s1[k] += m;
+        gx[i].write(m * scale);
+        if GRES {
+            gres[i].write(m);
+        }
     }
     (sx.iter().sum(), s1.iter().sum())
 }
