@@ -223,9 +223,11 @@ fn pool_plane_search(xp: &[f32], h: usize, w: usize, out: &mut [f32], mut argmax
 /// One NaN-free plane in two passes of [`first_max`]: each input row's maximum over the
 /// three columns of every window (`rows_max`, `(h, ow)`), then over a window's three rows,
 /// which runs along whole output rows (vectorised). The value is the window's first maximum
-/// in row-major order; its index, when asked for, is the first entry of the window equal to
-/// it. A window search per output with a branch per entry (ties everywhere after a ReLU) was
-/// 6% of the `small` training step.
+/// in row-major order. Its index, when asked for, rides along: each row's first maximum
+/// column from the first pass, then the first row (a later row only when strictly greater)
+/// from the second, which is the window's first entry equal to the maximum. A window search
+/// per output with a branch per entry (ties everywhere after a ReLU) was 6% of the `small`
+/// training step; a second search for the index after the values, 4.8% on 1 thread.
 fn pool_plane_separable(
     xp: &[f32],
     h: usize,
@@ -233,44 +235,47 @@ fn pool_plane_separable(
     out: &mut [f32],
     argmax: Option<&mut [u32]>,
     base: usize,
-    rows_max: &mut Vec<f32>,
+    rows_max: &mut Vec<(f32, u32)>,
 ) {
     let (oh, ow) = (pool_out(h), pool_out(w));
     rows_max.clear();
-    for row in xp.chunks_exact(w) {
+    // the larger of two (value, index) pairs, the first on a tie (as `first_max`)
+    let first = |a: (f32, u32), b: (f32, u32)| if b.0 > a.0 { b } else { a };
+    for (r, row) in xp.chunks_exact(w).enumerate() {
+        let at = |c: usize| (row[c], (base + r * w + c) as u32);
         // window 0: columns 0..min(2, w); window ox >= 1: 2ox-1, 2ox and 2ox+1 when < w
-        rows_max.push(if w > 1 { first_max(row[0], row[1]) } else { row[0] });
+        rows_max.push(if w > 1 { first(at(0), at(1)) } else { at(0) });
         for ox in 1..ow {
-            let m = first_max(row[2 * ox - 1], row[2 * ox]);
-            rows_max.push(if 2 * ox + 1 < w { first_max(m, row[2 * ox + 1]) } else { m });
+            let m = first(at(2 * ox - 1), at(2 * ox));
+            rows_max.push(if 2 * ox + 1 < w { first(m, at(2 * ox + 1)) } else { m });
         }
     }
+    let mut argmax = argmax;
     for oy in 0..oh {
         let (r_lo, r_hi) = ((2 * oy).saturating_sub(1), (2 * oy + 2).min(h));
         let o = &mut out[oy * ow..(oy + 1) * ow];
-        o.copy_from_slice(&rows_max[r_lo * ow..(r_lo + 1) * ow]);
-        for r in r_lo + 1..r_hi {
-            for (ov, &rv) in o.iter_mut().zip(&rows_max[r * ow..(r + 1) * ow]) {
-                *ov = first_max(*ov, rv);
-            }
-        }
-    }
-    let Some(am) = argmax else { return };
-    for oy in 0..oh {
-        let (r_lo, r_hi) = ((2 * oy).saturating_sub(1), (2 * oy + 2).min(h));
-        for ox in 0..ow {
-            let (c_lo, c_hi) = ((2 * ox).saturating_sub(1), (2 * ox + 2).min(w));
-            let best = out[oy * ow + ox];
-            let mut at = r_lo * w + c_lo;
-            'window: for r in r_lo..r_hi {
-                for c in c_lo..c_hi {
-                    if xp[r * w + c] == best {
-                        at = r * w + c;
-                        break 'window;
+        match argmax.as_deref_mut() {
+            None => {
+                for (ov, &(rv, _)) in o.iter_mut().zip(&rows_max[r_lo * ow..(r_lo + 1) * ow]) {
+                    *ov = rv;
+                }
+                for r in r_lo + 1..r_hi {
+                    for (ov, &(rv, _)) in o.iter_mut().zip(&rows_max[r * ow..(r + 1) * ow]) {
+                        *ov = first_max(*ov, rv);
                     }
                 }
             }
-            am[oy * ow + ox] = (base + at) as u32;
+            Some(am) => {
+                let a = &mut am[oy * ow..(oy + 1) * ow];
+                for ((ov, av), &(rv, ri)) in o.iter_mut().zip(a.iter_mut()).zip(&rows_max[r_lo * ow..(r_lo + 1) * ow]) {
+                    (*ov, *av) = (rv, ri);
+                }
+                for r in r_lo + 1..r_hi {
+                    for ((ov, av), &rm) in o.iter_mut().zip(a.iter_mut()).zip(&rows_max[r * ow..(r + 1) * ow]) {
+                        (*ov, *av) = first((*ov, *av), rm);
+                    }
+                }
+            }
         }
     }
 }
