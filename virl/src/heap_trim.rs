@@ -13,9 +13,10 @@
 //! mmapped and unmapped at every step (the `paper` preset's activations and im2col columns are
 //! 50-150 MB), so `M_MMAP_MAX` is set to 0 as well: the main arena serves them from the heap,
 //! which keeps them. On a 2-core Zen 5 that took the `paper` training step at 2 threads from
-//! 9.51 to 11.5 frames/s (medians of 5 paired rounds; each unmap of a block the other thread
-//! touched costs a TLB shootdown), with the same peak RSS (about 1 GB). Glibc's other arenas
-//! (those of rayon's workers) still map a block larger than their 64 MiB heaps. It
+//! 9.51 to 11.5 frames/s (medians of 5 paired rounds; an unmap in a process of several threads
+//! also costs them a TLB shootdown, which may be why 2 threads gained most), with the same
+//! peak RSS (about 1 GB). glibc's other arenas (those of rayon's workers) still map a block
+//! larger than their 64 MiB heaps. It
 //! changes no result, only how much freed memory the process keeps (the step's own peak, at
 //! most). A no-op outside Linux with glibc; the binaries call it first thing (the `virl` tool,
 //! `examples/encoder_speed.rs`). A library that embeds `virl` decides for its own process.

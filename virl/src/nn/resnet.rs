@@ -233,7 +233,7 @@ fn pool_plane_separable(
     h: usize,
     w: usize,
     out: &mut [f32],
-    argmax: Option<&mut [u32]>,
+    mut argmax: Option<&mut [u32]>,
     base: usize,
     rows_max: &mut Vec<(f32, u32)>,
 ) {
@@ -250,7 +250,6 @@ fn pool_plane_separable(
             rows_max.push(if 2 * ox + 1 < w { first(m, at(2 * ox + 1)) } else { m });
         }
     }
-    let mut argmax = argmax;
     for oy in 0..oh {
         let (r_lo, r_hi) = ((2 * oy).saturating_sub(1), (2 * oy + 2).min(h));
         let o = &mut out[oy * ow..(oy + 1) * ow];
