@@ -248,13 +248,11 @@ fn plane_grads(
     assert!(xp.len() == len && gp.len() == len && rp.is_none_or(|r| r.len() == len));
     assert!(gres.as_ref().is_none_or(|r| r.len() == len));
     // one loop per case, without a branch on the options inside
-    match (relu, rp, gres) {
-        (true, Some(r), Some(gr)) => moments_pass::<RELU_RES, true>(xp, r, gp, scale, shift, gx, gr),
-        (true, Some(r), None) => moments_pass::<RELU_RES, false>(xp, r, gp, scale, shift, gx, &mut []),
-        (true, None, Some(gr)) => moments_pass::<RELU, true>(xp, &[], gp, scale, shift, gx, gr),
-        (true, None, None) => moments_pass::<RELU, false>(xp, &[], gp, scale, shift, gx, &mut []),
-        (false, _, Some(gr)) => moments_pass::<IDENTITY, true>(xp, &[], gp, scale, shift, gx, gr),
-        (false, _, None) => moments_pass::<IDENTITY, false>(xp, &[], gp, scale, shift, gx, &mut []),
+    let gres = gres.unwrap_or(&mut []);
+    match (relu, rp) {
+        (true, Some(r)) => moments_pass::<RELU_RES>(xp, r, gp, scale, shift, gx, gres),
+        (true, None) => moments_pass::<RELU>(xp, &[], gp, scale, shift, gx, gres),
+        (false, _) => moments_pass::<IDENTITY>(xp, &[], gp, scale, shift, gx, gres),
     }
 }
 
@@ -265,15 +263,15 @@ const RELU: u8 = 1;
 /// [`moments_pass`]'s `m`: the gradient itself (no ReLU).
 const IDENTITY: u8 = 2;
 
-/// Writes `m` (as `M` says, from `x`, the residual `r` and the gradient `g`) into `gres` when
-/// `GRES` and `m * scale` into `gx`, and returns `(sum m x, sum m)`. The sums run in eight
+/// Writes `m` (as `M` says, from `x`, the residual `r` and the gradient `g`) into `gres` unless
+/// it is empty and `m * scale` into `gx`, and returns `(sum m x, sum m)`. The sums run in eight
 /// interleaved lanes (entry `i` into lane `i % 8`, then the lanes in turn: a fixed order),
 /// which the compiler vectorises; one running sum per plane was a chain of dependent additions,
 /// 3.6% of the `small` training step. One pass reads each input once and writes each output
 /// once (three passes, `m` written, copied and then scaled, were 6.2% of the `small` step on
 /// 1 thread); the values and sums are those of the three passes.
 #[inline(always)]
-fn moments_pass<const M: u8, const GRES: bool>(
+fn moments_pass<const M: u8>(
     x: &[f32],
     r: &[f32],
     g: &[f32],
@@ -283,7 +281,7 @@ fn moments_pass<const M: u8, const GRES: bool>(
     gres: &mut [MaybeUninit<f32>],
 ) -> (f32, f32) {
     const LANES: usize = 8;
-    let len = gx.len();
+    let (len, with_res) = (gx.len(), !gres.is_empty());
     let m_at = |xi: f32, ri: f32, gi: f32| match M {
         RELU_RES if xi * scale + shift + ri < 0.0 => 0.0,
         RELU if xi * scale + shift < 0.0 => 0.0,
@@ -305,7 +303,7 @@ fn moments_pass<const M: u8, const GRES: bool>(
             gxs[k].write(m * scale);
             ms[k] = m;
         }
-        if GRES {
+        if with_res {
             for (d, &m) in gres[i0..i0 + LANES].iter_mut().zip(&ms) {
                 d.write(m);
             }
@@ -317,7 +315,7 @@ fn moments_pass<const M: u8, const GRES: bool>(
         sx[k] += m * x[i];
         s1[k] += m;
         gx[i].write(m * scale);
-        if GRES {
+        if with_res {
             gres[i].write(m);
         }
     }
