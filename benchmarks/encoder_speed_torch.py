@@ -299,16 +299,18 @@ def peak_rss_mib():
 def keep_freed_heap_memory() -> bool:
     """The same glibc settings as ``virl::keep_freed_heap_memory`` (M_MMAP_THRESHOLD 32 MiB,
     M_TRIM_THRESHOLD at its maximum, M_MMAP_MAX 0: freed memory stays in the heap, larger
-    blocks included), so both sides allocate alike. False off glibc."""
+    blocks included; M_ARENA_MAX 1: every thread allocates from the main arena), so both sides
+    allocate alike. False off glibc."""
     try:
         libc = ctypes.CDLL("libc.so.6")
     except OSError:
         return False
-    m_trim_threshold, m_mmap_threshold, m_mmap_max = -1, -3, -4
+    m_trim_threshold, m_mmap_threshold, m_mmap_max, m_arena_max = -1, -3, -4, -8
     return (
         bool(libc.mallopt(m_mmap_threshold, 32 << 20))
         and bool(libc.mallopt(m_trim_threshold, 2**31 - 1))
         and bool(libc.mallopt(m_mmap_max, 0))
+        and bool(libc.mallopt(m_arena_max, 1))
     )
 
 

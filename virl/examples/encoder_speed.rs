@@ -325,15 +325,19 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let (mut fwd, mut bwd, mut upd, mut total) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         let mut last_loss = f32::NAN;
         for i in 0..=iters {
-            let t0 = Instant::now();
-            let encoded = model.encode(&frames, &mut MissedDetections::none())?;
-            let loss = objective.loss(&encoded, &clips, &mut rng)?;
-            let t1 = Instant::now();
-            let grads = loss.total.backward()?;
-            let t2 = Instant::now();
-            opt.step(&grads)?;
-            last_loss = loss.total.to_scalar::<f32>()?;
-            let t3 = Instant::now();
+            // on a rayon worker, as the trainer's step (`Pretrainer::train_step`)
+            let (t0, t1, t2, t3, loss) = virl::on_rayon_worker(|| -> virl::Result<_> {
+                let t0 = Instant::now();
+                let encoded = model.encode(&frames, &mut MissedDetections::none())?;
+                let loss = objective.loss(&encoded, &clips, &mut rng)?;
+                let t1 = Instant::now();
+                let grads = loss.total.backward()?;
+                let t2 = Instant::now();
+                opt.step(&grads)?;
+                let loss = loss.total.to_scalar::<f32>()?;
+                Ok((t0, t1, t2, Instant::now(), loss))
+            })?;
+            last_loss = loss;
             if i > 0 {
                 fwd.push((t1 - t0).as_secs_f64());
                 bwd.push((t2 - t1).as_secs_f64());

@@ -15,15 +15,20 @@
 //! which keeps them. On a 2-core Zen 5 that took the `paper` training step at 2 threads from
 //! 9.51 to 11.5 frames/s (medians of 5 paired rounds; an unmap in a process of several threads
 //! also costs them a TLB shootdown, which may be why 2 threads gained most), with the same
-//! peak RSS (about 1 GB). glibc's other arenas (those of rayon's workers) still map a block
-//! larger than their 64 MiB heaps. It
+//! peak RSS (about 1 GB). `M_ARENA_MAX` is set to 1 as well: the step runs on a rayon worker
+//! ([`crate::on_rayon_worker`]), and a worker's own arena keeps nothing of this: its heaps are
+//! 64 MiB regions mapped anew and unmapped whenever they empty, and larger blocks fall back to
+//! the main arena only after a failed attempt. The `paper` step at 2 threads faulted about 68K
+//! pages with the workers' arenas, 1.0K with the main arena alone (`perf stat -e page-faults`,
+//! 1 and 5 steps). Its lock is taken by the workers' few allocations of their own (a task's
+//! result, a scratch buffer that grows). It
 //! changes no result, only how much freed memory the process keeps (the step's own peak, at
 //! most). A no-op outside Linux with glibc; the binaries call it first thing (the `virl` tool,
 //! `examples/encoder_speed.rs`). A library that embeds `virl` decides for its own process.
 
-/// Raises glibc's `M_TRIM_THRESHOLD` to its maximum and stops the main arena's mmaps (see the
-/// module docs). Returns whether the
-/// setting was applied (always `false` off glibc).
+/// Raises glibc's `M_TRIM_THRESHOLD` to its maximum, stops the main arena's mmaps and keeps
+/// every thread on the main arena (see the module docs). Returns whether the settings were
+/// applied (always `false` off glibc).
 pub fn keep_freed_heap_memory() -> bool {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     {
@@ -36,6 +41,7 @@ pub fn keep_freed_heap_memory() -> bool {
             libc::mallopt(libc::M_MMAP_THRESHOLD, MMAP_THRESHOLD_MAX) == 1
                 && libc::mallopt(libc::M_TRIM_THRESHOLD, libc::c_int::MAX) == 1
                 && libc::mallopt(libc::M_MMAP_MAX, 0) == 1
+                && libc::mallopt(libc::M_ARENA_MAX, 1) == 1
         }
     }
     #[cfg(not(all(target_os = "linux", target_env = "gnu")))]

@@ -63,6 +63,7 @@ mod heap_trim;
 pub mod methods;
 pub mod nn;
 pub mod objectives;
+mod rayon_worker;
 pub mod reward;
 pub mod training;
 
@@ -93,6 +94,7 @@ pub use objectives::{
     sample_tcn_pairs, AlignmentLoss, ClipSampler, LifsConfig, LifsLoss, LossTerms, Objective, ObjectiveConfig,
     SampledClips, SamplerKind, TccConfig, TccLoss, TccVariant, TcnConfig, TcnLoss, TcnPairs,
 };
+pub use rayon_worker::on_rayon_worker;
 #[cfg(feature = "builtin-encoders")]
 pub use reward::builtin_encoders;
 #[cfg(feature = "envs")]

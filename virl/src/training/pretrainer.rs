@@ -321,10 +321,14 @@ impl Pretrainer {
             clips.steps.push(idx);
             clips.seq_lens.push(video.len());
         }
-        let encoded = self.model.encode(&frames, &mut missed)?;
-        let loss = self.objective.loss(&encoded, &clips, &mut rng)?;
-        let grads = loss.total.backward()?;
-        self.opt.step(&grads)?;
+        // (on a rayon worker, so that the step's parallel operations start in place)
+        let (model, objective, opt) = (&self.model, &self.objective, &mut self.opt);
+        let loss = crate::on_rayon_worker(|| -> Result<_> {
+            let encoded = model.encode(&frames, &mut missed)?;
+            let loss = objective.loss(&encoded, &clips, &mut rng)?;
+            opt.step(&loss.total.backward()?)?;
+            Ok(loss)
+        })?;
         self.step += 1;
         let scalar = |t: &Tensor| -> Result<f64> { Ok(f64::from(t.to_scalar::<f32>()?)) };
         let log = StepLog {
