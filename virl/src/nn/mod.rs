@@ -22,6 +22,7 @@ mod stem;
 mod test_support;
 mod transformer_conv;
 mod unet_decoder;
+mod upsample_nearest;
 
 pub(crate) use conv2d::with_values;
 pub use conv2d::Conv2d;
@@ -35,3 +36,4 @@ pub use resnet::{ResNet, ResNetConfig};
 pub use resnet_inference::ResNetInference;
 pub use transformer_conv::{TransformerConv, TransformerConvConfig};
 pub use unet_decoder::{UNetDecoder, UNetDecoderConfig};
+pub(crate) use upsample_nearest::upsample_nearest_2x;

@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, VirlError};
 use crate::nn::linear::{self, Linear};
-use crate::nn::Conv2d;
+use crate::nn::{upsample_nearest_2x, Conv2d};
 
 /// ObjectDecoder from the graph embedding to the (downsampled) reconstruction target.
 ///
@@ -92,8 +92,7 @@ impl ObjectDecoder {
         let s = self.start_size_px;
         let mut x = self.fc.forward(emb)?.relu()?.reshape((b, self.start_channels, s, s))?;
         for conv in &self.stages {
-            let (_, _, h, w) = x.dims4()?;
-            x = conv.forward(&x.upsample_nearest2d(2 * h, 2 * w)?)?.relu()?;
+            x = conv.forward(&upsample_nearest_2x(&x)?)?.relu()?;
         }
         Ok(candle_nn::ops::sigmoid(&self.out.forward(&x)?)?)
     }
