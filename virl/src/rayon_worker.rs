@@ -18,6 +18,8 @@
 //! `small` at 2 threads 0.937 and 0.921 (29 and 34 of 40 pairs faster), `paper` at 2 threads
 //! 0.946 twice (9 of 12 each), `small` at 1 thread 0.915 and 0.842 (21 and 23 of 30), `paper`
 //! at 1 thread 0.997 (4 pairs); two identical steps alternated the same way gave 1.00 to 1.02.
+//! With glibc's default allocator settings (a Python process): `small` 0.817, `paper` 0.913
+//! at 2 threads.
 //!
 //! The step's tensors are then allocated on a worker, in one of glibc's secondary arenas, which
 //! return a heap to the kernel whenever it empties: the `paper` step faulted 68K pages instead
