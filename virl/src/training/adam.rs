@@ -93,7 +93,7 @@ impl Adam {
     }
 
     /// One update from `grads`; variables without a gradient are left alone (their moments too).
-    /// On the CPU (f32) each parameter is updated in one pass over its values; elsewhere by
+    /// On the CPU (f32) each parameter is updated in place in one pass over its values; elsewhere by
     /// candle ops (the same formula, each step a tensor).
     pub fn step(&mut self, grads: &GradStore) -> Result<()> {
         self.step_with(grads, true)
@@ -110,11 +110,10 @@ impl Adam {
             };
             let theta = slot.var.as_tensor();
             let cpu_f32 = |t: &Tensor| t.device().is_cpu() && t.dtype() == candle_core::DType::F32;
-            if fused && [theta, grad, &slot.m, &slot.v].into_iter().all(cpu_f32) {
-                let (th, m, v) = fused_update(theta, grad, &slot.m, &slot.v, p, bc1, bc2)?;
+            if fused && theta.is_contiguous() && [theta, grad, &slot.m, &slot.v].into_iter().all(cpu_f32) {
+                let (m, v) = fused_update(theta, grad, &slot.m, &slot.v, p, bc1, bc2)?;
                 slot.m = m;
                 slot.v = v;
-                slot.var.set(&th)?;
                 continue;
             }
             let g = if p.weight_decay == 0.0 { grad.clone() } else { (grad + (theta * p.weight_decay)?)? };
@@ -164,8 +163,11 @@ impl Adam {
     }
 }
 
-/// One Adam update of a CPU f32 parameter in one pass: `(theta, m, v)` after the step, in f32
-/// with the constants rounded as candle's scalar ops round them.
+/// One Adam update of a CPU f32 parameter in one pass: `theta` updated in place (its storage,
+/// which every clone of the variable shares, as `Var::set` writes it), `(m, v)` after the step
+/// returned; in f32 with the constants rounded as candle's scalar ops round them. Writing
+/// `theta` in place saves `Var::set`'s copy of every parameter on the calling thread (67 MB a
+/// step at the `paper` preset).
 fn fused_update(
     theta: &Tensor,
     grad: &Tensor,
@@ -174,55 +176,88 @@ fn fused_update(
     p: AdamParams,
     bc1: f64,
     bc2: f64,
-) -> Result<(Tensor, Tensor, Tensor)> {
-    let (b1, b2, ob1, ob2) = (p.beta1 as f32, p.beta2 as f32, (1.0 - p.beta1) as f32, (1.0 - p.beta2) as f32);
-    let (ibc1, ibc2, wd, eps, lr) =
-        ((1.0 / bc1) as f32, (1.0 / bc2) as f32, p.weight_decay as f32, p.eps as f32, p.lr as f32);
+) -> Result<(Tensor, Tensor)> {
     let n = theta.elem_count();
     if [grad, m, v].iter().any(|t| t.elem_count() != n) {
         return Err(VirlError::input("adam: a gradient or moment of another size than its parameter"));
     }
-    let (mut th_new, mut m_new, mut v_new) = (Vec::with_capacity(n), Vec::with_capacity(n), Vec::with_capacity(n));
-    with_values(theta, |th| {
-        with_values(grad, |gr| {
-            with_values(m, |mv| {
-                with_values(v, |vv| {
-                    // runs of an elementwise task's entries (each entry is updated alone, so the
-                    // bits do not depend on the partition); zipped slices, no index checks, so
-                    // the loop is vectorised (IEEE square roots and quotients, as scalar)
-                    let per_task = planes_per_task(1);
-                    let outs = th_new.spare_capacity_mut()[..n]
-                        .chunks_mut(per_task)
-                        .zip(m_new.spare_capacity_mut()[..n].chunks_mut(per_task))
-                        .zip(v_new.spare_capacity_mut()[..n].chunks_mut(per_task))
-                        .enumerate()
-                        .collect();
-                    map_tasks(outs, |(i, ((th_o, m_o), v_o))| {
-                        let r = i * per_task..i * per_task + th_o.len();
-                        let ins = th[r.clone()].iter().zip(&gr[r.clone()]).zip(&mv[r.clone()]).zip(&vv[r]);
-                        let outs = th_o.iter_mut().zip(m_o.iter_mut()).zip(v_o.iter_mut());
-                        for ((((&t, &g), &mi), &vi), ((t_o, m_o), v_o)) in ins.zip(outs) {
-                            let g = if p.weight_decay == 0.0 { g } else { g + t * wd };
-                            let mi = mi * b1 + g * ob1;
-                            let vi = vi * b2 + (g * g) * ob2;
-                            let denom = (vi * ibc2).sqrt() + eps;
-                            t_o.write(t - ((mi * ibc1) / denom) * lr);
-                            m_o.write(mi);
-                            v_o.write(vi);
-                        }
-                    });
-                })
+    let moments = with_values(grad, |gr| {
+        with_values(m, |mv| {
+            with_values(v, |vv| {
+                let op = AdamInPlace { p, bc1, bc2, gr, mv, vv, moments: std::sync::Mutex::new(None) };
+                theta.inplace_op1(&op)?;
+                op.moments.into_inner().ok().flatten().ok_or_else(|| candle_core::Error::Msg("adam: no moments".into()))
             })
         })
     })????;
-    // SAFETY: the tasks' runs cover the first `n` entries of each output, every one written.
-    unsafe {
-        th_new.set_len(n);
-        m_new.set_len(n);
-        v_new.set_len(n);
-    }
     let (dims, dev) = (theta.dims(), theta.device());
-    Ok((Tensor::from_vec(th_new, dims, dev)?, Tensor::from_vec(m_new, dims, dev)?, Tensor::from_vec(v_new, dims, dev)?))
+    Ok((Tensor::from_vec(moments.0, dims, dev)?, Tensor::from_vec(moments.1, dims, dev)?))
+}
+
+/// The in-place update of [`fused_update`]: reads the gradient and the moments, writes the
+/// parameter's storage and keeps the new moments.
+struct AdamInPlace<'a> {
+    p: AdamParams,
+    bc1: f64,
+    bc2: f64,
+    gr: &'a [f32],
+    mv: &'a [f32],
+    vv: &'a [f32],
+    /// `(m, v)` after the step, set by the update.
+    moments: std::sync::Mutex<Option<(Vec<f32>, Vec<f32>)>>,
+}
+
+impl candle_core::InplaceOp1 for AdamInPlace<'_> {
+    fn name(&self) -> &'static str {
+        "virl-adam"
+    }
+
+    fn cpu_fwd(&self, storage: &mut candle_core::CpuStorage, layout: &candle_core::Layout) -> candle_core::Result<()> {
+        let candle_core::CpuStorage::F32(values) = storage else {
+            candle_core::bail!("adam: f32 parameters only");
+        };
+        let Some((a, b)) = layout.contiguous_offsets() else {
+            candle_core::bail!("adam: contiguous parameters only");
+        };
+        let th = &mut values[a..b];
+        let n = th.len();
+        let (p, gr, mv, vv) = (self.p, self.gr, self.mv, self.vv);
+        let (b1, b2, ob1, ob2) = (p.beta1 as f32, p.beta2 as f32, (1.0 - p.beta1) as f32, (1.0 - p.beta2) as f32);
+        let (ibc1, ibc2, wd, eps, lr) =
+            ((1.0 / self.bc1) as f32, (1.0 / self.bc2) as f32, p.weight_decay as f32, p.eps as f32, p.lr as f32);
+        let (mut m_new, mut v_new) = (Vec::with_capacity(n), Vec::with_capacity(n));
+        // runs of an elementwise task's entries (each entry is updated alone, so the bits do
+        // not depend on the partition); zipped slices, no index checks, so the loop is
+        // vectorised (IEEE square roots and quotients, as scalar)
+        let per_task = planes_per_task(1);
+        let runs = th
+            .chunks_mut(per_task)
+            .zip(m_new.spare_capacity_mut()[..n].chunks_mut(per_task))
+            .zip(v_new.spare_capacity_mut()[..n].chunks_mut(per_task))
+            .enumerate()
+            .collect();
+        map_tasks(runs, |(i, ((th_run, m_o), v_o))| {
+            let r = i * per_task..i * per_task + th_run.len();
+            let ins = gr[r.clone()].iter().zip(&mv[r.clone()]).zip(&vv[r]);
+            let outs = th_run.iter_mut().zip(m_o.iter_mut()).zip(v_o.iter_mut());
+            for (((&g, &mi), &vi), ((t, m_o), v_o)) in ins.zip(outs) {
+                let g = if p.weight_decay == 0.0 { g } else { g + *t * wd };
+                let mi = mi * b1 + g * ob1;
+                let vi = vi * b2 + (g * g) * ob2;
+                let denom = (vi * ibc2).sqrt() + eps;
+                *t -= ((mi * ibc1) / denom) * lr;
+                m_o.write(mi);
+                v_o.write(vi);
+            }
+        });
+        // SAFETY: the tasks' runs cover the first `n` entries of both moments, every one written.
+        unsafe {
+            m_new.set_len(n);
+            v_new.set_len(n);
+        }
+        *self.moments.lock().map_err(|_| candle_core::Error::Msg("adam: poisoned".into()))? = Some((m_new, v_new));
+        Ok(())
+    }
 }
 
 #[cfg(test)]
@@ -292,7 +327,10 @@ mod tests {
         let bits = |t: &Tensor| t.to_vec1::<f32>().unwrap().iter().map(|v| v.to_bits()).collect::<Vec<_>>();
         for threads in [1, 3] {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-            let (th2, m2, v2) = pool.install(|| fused_update(&t(&th), &t(&gr), &t(&mv), &t(&vv), p, bc1, bc2)).unwrap();
+            // the parameter is written in place: a clone shares its storage and sees the step
+            let th2 = t(&th);
+            let view = th2.clone();
+            let (m2, v2) = pool.install(|| fused_update(&view, &t(&gr), &t(&mv), &t(&vv), p, bc1, bc2)).unwrap();
             assert_eq!(bits(&th2), bits(&t(&want.0)), "parameters, {threads} threads");
             assert_eq!(bits(&m2), bits(&t(&want.1)), "first moments, {threads} threads");
             assert_eq!(bits(&v2), bits(&t(&want.2)), "second moments, {threads} threads");
