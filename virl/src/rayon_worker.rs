@@ -36,10 +36,8 @@
 /// calling thread waiting for it; directly when called on a worker already. A panic in `f`
 /// reaches the caller.
 pub fn on_rayon_worker<R: Send>(f: impl FnOnce() -> R + Send) -> R {
-    if rayon::current_thread_index().is_some() {
-        return f();
-    }
-    // `scope` runs its body on a worker of the pool when called from outside it
+    // `scope` runs its body in place on a worker, and on a worker of the global pool from
+    // outside any pool
     rayon::scope(|_| f())
 }
 

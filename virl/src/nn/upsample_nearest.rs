@@ -46,13 +46,10 @@ impl CustomOp1 for UpsampleNearest2x {
                 for (y, row) in src.chunks(w.max(1)).enumerate() {
                     // output rows 2y and 2y + 1, each value twice
                     let (top, bottom) = plane[4 * y * w..4 * (y + 1) * w].split_at_mut(2 * w);
-                    for (pair, &v) in top.chunks_mut(2).zip(row) {
-                        pair[0].write(v);
-                        pair[1].write(v);
-                    }
-                    for (d, s) in bottom.iter_mut().zip(top.iter()) {
-                        // SAFETY: `top` was written whole just above.
-                        d.write(unsafe { s.assume_init() });
+                    for ((t, b), &v) in top.chunks_mut(2).zip(bottom.chunks_mut(2)).zip(row) {
+                        for d in t.iter_mut().chain(b.iter_mut()) {
+                            d.write(v);
+                        }
                     }
                 }
             }

@@ -17,7 +17,7 @@ use candle_core::{Tensor, Var};
 use candle_nn::VarMap;
 
 use crate::error::{Result, VirlError};
-use crate::nn::{map_tasks, planes_per_task, with_values};
+use crate::nn::{map_tasks, planes_per_task, with_values3};
 
 /// Adam's hyper-parameters (torch's defaults but for `lr` and `weight_decay`).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -181,15 +181,11 @@ fn fused_update(
     if [grad, m, v].iter().any(|t| t.elem_count() != n) {
         return Err(VirlError::input("adam: a gradient or moment of another size than its parameter"));
     }
-    let moments = with_values(grad, |gr| {
-        with_values(m, |mv| {
-            with_values(v, |vv| {
-                let op = AdamInPlace { p, bc1, bc2, gr, mv, vv, moments: std::sync::Mutex::new(None) };
-                theta.inplace_op1(&op)?;
-                op.moments.into_inner().ok().flatten().ok_or_else(|| candle_core::Error::Msg("adam: no moments".into()))
-            })
-        })
-    })????;
+    let moments = with_values3(grad, m, v, |gr, mv, vv| {
+        let op = AdamInPlace { p, bc1, bc2, gr, mv, vv, moments: std::cell::OnceCell::new() };
+        theta.inplace_op1(&op)?;
+        op.moments.into_inner().ok_or_else(|| candle_core::Error::Msg("adam: the update gave no moments".into()))
+    })??;
     let (dims, dev) = (theta.dims(), theta.device());
     Ok((Tensor::from_vec(moments.0, dims, dev)?, Tensor::from_vec(moments.1, dims, dev)?))
 }
@@ -204,7 +200,7 @@ struct AdamInPlace<'a> {
     mv: &'a [f32],
     vv: &'a [f32],
     /// `(m, v)` after the step, set by the update.
-    moments: std::sync::Mutex<Option<(Vec<f32>, Vec<f32>)>>,
+    moments: std::cell::OnceCell<(Vec<f32>, Vec<f32>)>,
 }
 
 impl candle_core::InplaceOp1 for AdamInPlace<'_> {
@@ -255,8 +251,7 @@ impl candle_core::InplaceOp1 for AdamInPlace<'_> {
             m_new.set_len(n);
             v_new.set_len(n);
         }
-        *self.moments.lock().map_err(|_| candle_core::Error::Msg("adam: poisoned".into()))? = Some((m_new, v_new));
-        Ok(())
+        self.moments.set((m_new, v_new)).map_err(|_| candle_core::Error::Msg("adam: one update per op".into()))
     }
 }
 
