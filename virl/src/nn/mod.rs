@@ -24,8 +24,8 @@ mod transformer_conv;
 mod unet_decoder;
 mod upsample_nearest;
 
-pub use conv2d::Conv2d;
 pub(crate) use conv2d::with_values3;
+pub use conv2d::Conv2d;
 pub use frozen_batch_norm::FrozenBatchNorm2d;
 pub use graph_transformer::{GraphTransformer, GraphTransformerConfig};
 pub use interaction_network::{InteractionNetwork, InteractionNetworkConfig};
