@@ -26,7 +26,8 @@
 //! groups' `dW` are added in group order, then transposed to `(o, c, k, k)` in blocks of 16
 //! channels, so the numbers are the same on any machine. Every matrix product reads
 //! row-major operands (`dW^T = cols @ g^T`, `dcols = W^T @ g` with `W^T` and `g^T` copied
-//! transposed), which the gemm crate runs faster than strided, transposed ones; a stride-1
+//! transposed), which the gemm crate runs faster than strided, transposed ones (the AVX-512
+//! kernel reads `g^T` through strides: it copies its right operand into panels anyway); a stride-1
 //! convolution's `dx` is the convolution of `g` with the flipped kernel (no col2im). An input without
 //! gradient (the images) takes `WindowedConvOp`, which computes only the outputs whose
 //! receptive field reaches each image's non-zero bounding box (the rest is the bias, exactly),
@@ -43,7 +44,7 @@ use candle_nn::VarBuilder;
 
 use crate::error::Result;
 use crate::nn::parallel_tasks::{init_slab, map_tasks, parallel_here, planes_per_task, slabs};
-use crate::nn::resnet_inference::{matmul, matmul_into, matmul_uninit, nonzero_window, Window};
+use crate::nn::resnet_inference::{matmul, matmul_into, matmul_on_avx512, matmul_uninit, nonzero_window, Window};
 
 /// A square-kernel 2-D convolution with stride and zero padding.
 #[derive(Debug, Clone)]
@@ -1126,15 +1127,25 @@ impl BackwardPass<'_> {
         }
         let cols = &mut cols[..kk * np];
         self.g.with_images(nc).im2col_into(&self.xv[n0 * plane..(n0 + nc) * plane], cols);
-        let g_tt = &mut g_tt[..np * o];
-        transpose_into(g_t, o, np, g_tt);
+        // g^T (np, o): read through strides where the AVX-512 kernel runs the product (it
+        // copies its right operand into panels whatever the strides, so a transposed copy first
+        // was one pass more: with it, the transpose and product took 1.01x-1.07x the time at the
+        // `paper` preset's first chunks of each stage, 1.04x-1.24x at `small`'s, 1 thread), else
+        // copied transposed (`gemm` runs row-major operands faster)
+        let g_tr = if matmul_on_avx512(kk, o, np) {
+            (g_t, 1, np)
+        } else {
+            let g_tt = &mut g_tt[..np * o];
+            transpose_into(g_t, o, np, g_tt);
+            (&*g_tt, o, 1)
+        };
         // dW^T (kk, o) = (after the first chunk: +=) cols (kk, np) @ g^T (np, o)
         if dw_t.is_empty() {
-            matmul_uninit(kk, o, np, (cols, np, 1), (g_tt, o, 1), dw_t.spare_capacity_mut());
+            matmul_uninit(kk, o, np, (cols, np, 1), g_tr, dw_t.spare_capacity_mut());
             // SAFETY: the product wrote all `kk * o` entries.
             unsafe { dw_t.set_len(kk * o) };
         } else {
-            matmul_into(kk, o, np, (cols, np, 1), (g_tt, o, 1), dw_t, true);
+            matmul_into(kk, o, np, (cols, np, 1), g_tr, dw_t, true);
         }
     }
 

@@ -414,6 +414,20 @@ pub(crate) fn matmul_uninit<'c>(
     }
 }
 
+/// Whether [`matmul`] runs a product `(m, k) @ (k, n)` on the AVX-512 kernel here (which
+/// copies its right operand into panels, whatever its strides) rather than through `gemm`.
+pub(crate) fn matmul_on_avx512(m: usize, n: usize, k: usize) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        super::matmul_avx512::available() && super::matmul_avx512::worth_it(m, n, k.min(MATMUL_K_BLOCK))
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = (m, n, k);
+        false
+    }
+}
+
 /// The product of [`matmul_into`] written to `c` (row-major, `m * n` entries).
 ///
 /// # Safety
@@ -434,7 +448,7 @@ unsafe fn matmul_raw(
     let threads = product_threads();
     let parallelism = if threads > 1 { gemm::Parallelism::Rayon(threads) } else { gemm::Parallelism::None };
     #[cfg(target_arch = "x86_64")]
-    let avx512 = super::matmul_avx512::available() && super::matmul_avx512::worth_it(m, n, k.min(MATMUL_K_BLOCK));
+    let avx512 = matmul_on_avx512(m, n, k);
     for (k0, kb) in matmul_k_blocks(k) {
         let read_c = accumulate || k0 > 0;
         #[cfg(target_arch = "x86_64")]
