@@ -17,7 +17,9 @@
 //! and `db`, so the columns and their gradient never become graph tensors. Forward and
 //! backward run over chunks of images whose columns fit in the cache (the buffers are kept as
 //! a thread's spares from call to call; a stride-1 im2col that keeps the width copies a whole
-//! shifted plane per kernel offset instead of row by row). The chunks run in parallel on
+//! shifted plane per kernel offset instead of row by row; on AVX-512 a one-image chunk of a
+//! stride-1 convolution that keeps its size multiplies straight from the image instead,
+//! `matmul_shifted.rs`, as does the input gradient's product). The chunks run in parallel on
 //! rayon's pool when it has several threads, each on one thread: the forward pass's chunks
 //! write their own slabs of the output; the backward pass's chunks form at most 16 groups
 //! (fixed by the shapes, not by the thread count), each accumulating its own `dW` in the
@@ -370,6 +372,39 @@ impl Im2ColGeom {
     fn with_images(&self, n: usize) -> Self {
         Self { n, ..*self }
     }
+}
+
+/// `out (m, oh*ow) = a (m, k*k*c) @ im2col(x)` for one image `x` of a stride-1 convolution
+/// that keeps the size, read straight from the image (`matmul_shifted`: no columns written or
+/// packed; the same bits) where that runs here; `None`, nothing written, elsewhere.
+fn shifted_product<'o>(
+    g: &Im2ColGeom,
+    m: usize,
+    a: &[f32],
+    x: &[f32],
+    out: &'o mut [MaybeUninit<f32>],
+) -> Option<&'o mut [f32]> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use crate::nn::matmul_shifted::{matmul_shifted, shifted_here, ShiftedImage};
+        let img = ShiftedImage { x, c: g.c, h: g.h, w: g.w, k: g.k, pad: g.p };
+        if g.n == 1 && g.s == 1 && (g.oh, g.ow) == (g.h, g.w) && shifted_here(m, &img) {
+            return Some(matmul_shifted(m, a, &img, out));
+        }
+        None
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = (g, m, a, x, out);
+        None
+    }
+}
+
+/// `buf` as entries a product writes whole.
+fn as_uninit(buf: &mut [f32]) -> &mut [MaybeUninit<f32>] {
+    // SAFETY: the same layout; the only writer (a matrix product) writes initialised values,
+    // so `buf` stays initialised.
+    unsafe { &mut *(buf as *mut [f32] as *mut [MaybeUninit<f32>]) }
 }
 
 /// Output positions (`oh * ow`) up to which im2col gathers through an index map
@@ -870,10 +905,13 @@ impl ConvOp {
         map_tasks(slabs(&mut out.spare_capacity_mut()[..total], o * p, chunk), |(n0, slab)| {
             let gc = g.with_images(chunk.min(g.n - n0));
             let np = gc.n * p;
+            let xs = &x[n0 * plane..(n0 + gc.n) * plane];
             with_scratch([kk * np, o * np], |[cols, prod]| {
-                gc.im2col_into(&x[n0 * plane..(n0 + gc.n) * plane], cols);
-                // (o, nc*oh*ow)
-                matmul(o, np, kk, (&w_mat, kk, 1), (cols, np, 1), prod);
+                // (o, nc*oh*ow): straight from the image where it can be, else through columns
+                if shifted_product(&gc, o, &w_mat, xs, as_uninit(prod)).is_none() {
+                    gc.im2col_into(xs, cols);
+                    matmul(o, np, kk, (&w_mat, kk, 1), (cols, np, 1), prod);
+                }
                 // (o, nc, p) -> (nc, o, p), plus the bias
                 let mut dst = slab.iter_mut();
                 for ni in 0..gc.n {
@@ -1171,8 +1209,12 @@ impl BackwardPass<'_> {
             // dx (c, nc*h*w) = W_flip (c, k*k*o) @ im2col(g padded by k-1-p)
             let tg = tg.with_images(nc);
             let (kko, nhw) = (k * k * o, nc * hw);
+            let gv = &self.gv[n0 * o * p..(n0 + nc) * o * p];
+            if shifted_product(&tg, c, self.w_flip, gv, &mut *dx_chunk).is_some() {
+                return;
+            }
             let g_cols = &mut work[..kko * nhw];
-            tg.im2col_into(&self.gv[n0 * o * p..(n0 + nc) * o * p], g_cols);
+            tg.im2col_into(gv, g_cols);
             if nc == 1 {
                 matmul_uninit(c, hw, kko, (self.w_flip, kko, 1), (g_cols, hw, 1), dx_chunk);
             } else {

@@ -27,7 +27,7 @@ use rayon::prelude::*;
 
 /// Floats in a register. A tile has at most 12 rows of two registers: 24 accumulators of the
 /// 32 registers.
-const LANES: usize = 16;
+pub(super) const LANES: usize = 16;
 
 /// Whether [`block_product`] runs here: the CPU has AVX-512F and `VIRL_MATMUL` is not `gemm`.
 pub(crate) fn available() -> bool {
@@ -230,6 +230,25 @@ unsafe fn tile<const ROWS: usize, const REGS: usize, const PACKED: bool>(
             }
         }
     }
+    // SAFETY: the caller's contract on `c`.
+    unsafe { store_tile(&acc, c, ldc, h, w, read_c) }
+}
+
+/// Writes (adds, when `read_c`) the first `h` rows and `w` columns of a tile's sums to `c`
+/// (row stride `ldc`).
+///
+/// # Safety
+/// AVX-512F present; `c` valid for the `h x w` entries (initialised when `read_c`).
+#[target_feature(enable = "avx512f")]
+#[inline]
+pub(super) unsafe fn store_tile<const ROWS: usize, const REGS: usize>(
+    acc: &[[__m512; REGS]; ROWS],
+    c: *mut f32,
+    ldc: usize,
+    h: usize,
+    w: usize,
+    read_c: bool,
+) {
     let bits = |n: usize| if n >= LANES { 0xffffu16 } else { (1u16 << n) - 1 };
     for (r, row) in acc.iter().take(h).enumerate() {
         for (j, &v) in row.iter().enumerate() {

@@ -13,6 +13,8 @@ mod interpolate_bilinear;
 mod linear;
 #[cfg(target_arch = "x86_64")]
 mod matmul_avx512;
+#[cfg(target_arch = "x86_64")]
+mod matmul_shifted;
 mod object_decoder;
 mod parallel_tasks;
 mod resnet;
