@@ -214,9 +214,6 @@ unsafe fn tile<const ROWS: usize>(
     unsafe { store_tile(&acc, out, hw, h, w, job.read_c) }
 }
 
-// SAFETY: the job's operands are only read; each row panel writes its own rows of the output.
-unsafe impl Sync for Job<'_> {}
-
 #[cfg(test)]
 mod tests {
     use super::*;
