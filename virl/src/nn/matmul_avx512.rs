@@ -68,7 +68,7 @@ pub(crate) unsafe fn block_product(
     threads: usize,
 ) {
     let regs = if n <= LANES { 1 } else { 2 };
-    let rows = if m.next_multiple_of(8) < m.next_multiple_of(12) { 8 } else { 12 };
+    let rows = tile_rows(m);
     let in_place = a.2 == 1;
     let (nr, m_panels) = (regs * LANES, m.div_ceil(rows));
     let (a_len, b_len) = (if in_place { 0 } else { m_panels * rows * k }, n.div_ceil(nr) * nr * k);
@@ -96,12 +96,28 @@ pub(crate) unsafe fn block_product(
         (_, _, true) => panel::<12, 2, false>,
         (_, _, false) => panel::<12, 2, true>,
     };
-    if threads > 1 && m_panels > 1 {
-        (0..m_panels).into_par_iter().with_min_len(m_panels.div_ceil(4 * threads)).for_each(|p| run(&job, p));
-    } else {
-        (0..m_panels).for_each(|p| run(&job, p));
-    }
+    for_each_row_panel(m_panels, threads, |p| run(&job, p));
     SPARE.set(buf);
+}
+
+/// Rows of a tile for a product of `m` rows: 8 or 12, whichever pads `m` less (12 on a tie).
+/// Which rows run together never changes an entry's sums.
+pub(super) fn tile_rows(m: usize) -> usize {
+    if m.next_multiple_of(8) < m.next_multiple_of(12) {
+        8
+    } else {
+        12
+    }
+}
+
+/// `run(p)` for every row panel `p < m_panels`: shared out in parallel with several threads
+/// and panels (each panel writes its own rows), else in order on this thread.
+pub(super) fn for_each_row_panel(m_panels: usize, threads: usize, run: impl Fn(usize) + Sync + Send) {
+    if threads > 1 && m_panels > 1 {
+        (0..m_panels).into_par_iter().with_min_len(m_panels.div_ceil(4 * threads)).for_each(run);
+    } else {
+        (0..m_panels).for_each(run);
+    }
 }
 
 /// One product's operands: `a` in place or packed (`pa`), `b` packed (`pb`), `c`'s address.

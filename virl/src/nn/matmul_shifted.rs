@@ -23,9 +23,7 @@
 use std::arch::x86_64::*;
 use std::mem::MaybeUninit;
 
-use rayon::prelude::*;
-
-use crate::nn::matmul_avx512::{store_tile, LANES};
+use crate::nn::matmul_avx512::{for_each_row_panel, store_tile, tile_rows, LANES};
 use crate::nn::parallel_tasks::product_threads;
 use crate::nn::resnet_inference::matmul_k_blocks;
 
@@ -107,7 +105,7 @@ pub(crate) fn matmul_shifted<'o>(
     assert!(shifted_here(m, img), "matmul: no shifted product here");
     let (kk, n) = (img.k * img.k * img.c, img.positions());
     assert!(a.len() >= m * kk && out.len() >= m * n, "matmul: buffers too small");
-    let rows = if m.next_multiple_of(8) < m.next_multiple_of(12) { 8 } else { 12 };
+    let rows = tile_rows(m);
     let (m_panels, n_panels) = (m.div_ceil(rows), n.div_ceil(NR));
     // each tile's masks, kernel offset by kernel offset: `[panel * k*k + (ky * k + kx)]`
     let mut masks = Vec::with_capacity(n_panels * img.k * img.k);
@@ -119,11 +117,7 @@ pub(crate) fn matmul_shifted<'o>(
     for (k0, kb) in matmul_k_blocks(kk) {
         let job = Job { m, kk, k0, kb, a, img: *img, masks: &masks, c, read_c: k0 > 0 };
         let run: fn(&Job<'_>, usize) = if rows == 8 { panel::<8> } else { panel::<12> };
-        if threads > 1 && m_panels > 1 {
-            (0..m_panels).into_par_iter().with_min_len(m_panels.div_ceil(4 * threads)).for_each(|p| run(&job, p));
-        } else {
-            (0..m_panels).for_each(|p| run(&job, p));
-        }
+        for_each_row_panel(m_panels, threads, |p| run(&job, p));
     }
     // SAFETY: the first block wrote all `m * n` entries (every tile of every row panel).
     unsafe { std::slice::from_raw_parts_mut(out.as_mut_ptr().cast::<f32>(), m * n) }
