@@ -1690,8 +1690,14 @@ mod tests {
             let r = Tensor::randn(0f32, 1f32, a.dims(), dev).unwrap();
             let ga = (a * &r).unwrap().sum_all().unwrap().backward().unwrap();
             let gb = (b * &r).unwrap().sum_all().unwrap().backward().unwrap();
+            // the two paths sum the kernel gradient over images and positions in different
+            // orders, so they differ by float rounding relative to its size (it reaches ~100 for
+            // 768 terms: an absolute 1e-4 failed about one run in fifty); a wrong gradient is off
+            // by its own size
             for v in [&x, &wt] {
-                assert!(max_diff(ga.get(v).unwrap(), gb.get(v).unwrap()) < 1e-4);
+                let scale = gb.get(v).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+                let diff = max_diff(ga.get(v).unwrap(), gb.get(v).unwrap());
+                assert!(diff < 1e-5 * scale.max(1.0), "{n}x{c} k{k} s{s}: {diff} of {scale}");
             }
         }
     }

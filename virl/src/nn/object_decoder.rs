@@ -160,7 +160,20 @@ mod tests {
         let varmap = VarMap::new();
         let dec = decoder(&varmap);
         let emb = Var::randn(0f32, 1f32, (2, 5), &Device::Cpu).unwrap();
-        let target = Tensor::rand(0f32, 1f32, (2, 3, 16, 16), &Device::Cpu).unwrap();
+        // two learnable pictures, one per embedding: the first bright on its left half, the
+        // second on its top half (uniform noise as a target left nothing to learn but its mean,
+        // and the loss then fell by less than 30% in about one run in ten)
+        let target: Vec<f32> = (0..2 * 3 * 16 * 16)
+            .map(|i| {
+                let (b, y, x) = (i / (3 * 256), (i / 16) % 16, i % 16);
+                if (if b == 0 { x } else { y }) < 8 {
+                    0.9
+                } else {
+                    0.1
+                }
+            })
+            .collect();
+        let target = Tensor::from_vec(target, (2, 3, 16, 16), &Device::Cpu).unwrap();
         let mut opt = candle_nn::AdamW::new_lr(varmap.all_vars(), 1e-2).unwrap();
         let first = dec.loss(emb.as_tensor(), &target).unwrap().to_scalar::<f32>().unwrap();
         for _ in 0..60 {
@@ -168,6 +181,7 @@ mod tests {
             opt.backward_step(&loss).unwrap();
         }
         let last = dec.loss(emb.as_tensor(), &target).unwrap().to_scalar::<f32>().unwrap();
+        // learning only the mean (0.5, where the sigmoid starts) would leave the loss where it was
         assert!(last < 0.7 * first, "loss {first} -> {last}");
     }
 }
