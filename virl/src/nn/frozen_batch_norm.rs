@@ -439,7 +439,10 @@ mod tests {
             if relu {
                 plain = plain.relu().unwrap();
             }
-            assert!(max_diff(&fused, &plain) < 1e-6, "values {residual} {relu}");
+            // (a float's rounding, relative to the values' size: an absolute bound would fail on
+            // the rare draw whose values reach 8, where one rounding step is 9.5e-7)
+            let size = plain.abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap().max(1.0);
+            assert!(max_diff(&fused, &plain) < 1e-6 * size, "values {residual} {relu}");
             let gf = (fused * &g).unwrap().sum_all().unwrap().backward().unwrap();
             let gp = (plain * &g).unwrap().sum_all().unwrap().backward().unwrap();
             let mut vars = vec![&x, &weight, &bias];
