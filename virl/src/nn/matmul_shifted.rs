@@ -21,6 +21,7 @@
 //! [`matmul`]: super::resnet_inference::matmul
 
 use std::arch::x86_64::*;
+use std::cell::Cell;
 use std::mem::MaybeUninit;
 
 use crate::nn::matmul_avx512::{for_each_row_panel, store_tile, tile_rows, LANES};
@@ -29,6 +30,11 @@ use crate::nn::resnet_inference::matmul_k_blocks;
 
 /// Columns a tile covers: two registers.
 const NR: usize = 2 * LANES;
+
+thread_local! {
+    /// A thread's tile masks, kept from call to call (taken while in use).
+    static SPARE_MASKS: Cell<Vec<[__mmask16; 2]>> = const { Cell::new(Vec::new()) };
+}
 
 /// One image `(c, h, w)` of a stride-1 convolution with a `k x k` kernel and padding `pad`
 /// that keeps the size (`2 * pad + 1 == k`): its columns `(k*k*c, h*w)`, rows `(ky, kx, ci)`.
@@ -107,8 +113,10 @@ pub(crate) fn matmul_shifted<'o>(
     assert!(a.len() >= m * kk && out.len() >= m * n, "matmul: buffers too small");
     let rows = tile_rows(m);
     let (m_panels, n_panels) = (m.div_ceil(rows), n.div_ceil(NR));
-    // each tile's masks, kernel offset by kernel offset: `[panel * k*k + (ky * k + kx)]`
-    let mut masks = Vec::with_capacity(n_panels * img.k * img.k);
+    // each tile's masks, kernel offset by kernel offset: `[panel * k*k + (ky * k + kx)]` (in
+    // this thread's spare, kept from call to call: a call per image and convolution)
+    let mut masks = SPARE_MASKS.take();
+    masks.clear();
     for q in 0..n_panels {
         img.push_masks(q * NR, &mut masks);
     }
@@ -119,6 +127,7 @@ pub(crate) fn matmul_shifted<'o>(
         let run: fn(&Job<'_>, usize) = if rows == 8 { panel::<8> } else { panel::<12> };
         for_each_row_panel(m_panels, threads, |p| run(&job, p));
     }
+    SPARE_MASKS.set(masks);
     // SAFETY: the first block wrote all `m * n` entries (every tile of every row panel).
     unsafe { std::slice::from_raw_parts_mut(out.as_mut_ptr().cast::<f32>(), m * n) }
 }
