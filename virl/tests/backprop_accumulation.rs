@@ -34,7 +34,7 @@ fn a_subtracted_first_gradient_is_negated_and_later_ones_add() {
     let grads = y.backward().unwrap();
     assert_eq!(grad_of(&grads, &a), vec![1.0, 1.0]);
     assert_eq!(grad_of(&grads, &b), vec![3.0, 3.0]);
-    // b reached only through the subtraction: exactly -1
+    // b reached only through the subtraction: its first gradient is negated
     let y = (ta - tb).unwrap().sqr().unwrap().sum_all().unwrap();
     let grads = y.backward().unwrap();
     // d/db (a - b)^2 = -2 (a - b)
