@@ -102,9 +102,12 @@ mod tests {
         let dev = Device::Cpu;
         for (n, c, h, w) in [(2, 3, 4, 4), (1, 5, 3, 7), (3, 2, 1, 1), (4, 40, 7, 7)] {
             let x = Var::randn(0f32, 1.0, (n, c, h, w), &dev).unwrap();
-            // weights per 2x2 block of the output: four -0 or mixed signed zeros (which reach
-            // the op as +0: candle's gradient store adds every gradient into zeros), or values
-            // of mixed magnitudes, whose sum depends on its order
+            // weights per 2x2 block of the output: four -0 or mixed signed zeros, or values of
+            // mixed magnitudes, whose sum depends on its order. The zeros reach both paths as
+            // they are (the workspace's candle-core stores a first gradient as it is:
+            // vendor/README.md), and candle's own path sums four -0 to -0 at some shapes (4x4)
+            // and to +0 at others (1x1): the sign of a zero is compared folded, every other bit
+            // as it is
             let (oh, ow) = (2 * h, 2 * w);
             let mut r = vec![0f32; n * c * oh * ow];
             for (i, v) in r.iter_mut().enumerate() {
@@ -123,7 +126,11 @@ mod tests {
             let r = Tensor::from_vec(r, (n, c, 2 * h, 2 * w), &dev).unwrap();
             let ours = value_and_grad(&x, &r, |t| upsample_nearest_2x(t).unwrap());
             let candles = value_and_grad(&x, &r, |t| t.upsample_nearest2d(2 * h, 2 * w).unwrap());
-            assert_eq!(ours, candles, "{n}x{c}x{h}x{w}");
+            let fold = |(v, g): (Vec<u32>, Vec<u32>)| {
+                let unsigned_zero = |b: u32| if b == (-0f32).to_bits() { 0 } else { b };
+                (v, g.into_iter().map(unsigned_zero).collect::<Vec<_>>())
+            };
+            assert_eq!(fold(ours), fold(candles), "{n}x{c}x{h}x{w}");
         }
     }
 
