@@ -2,7 +2,9 @@
 //! BatchNorm, ReLU and the 3x3/2 max pool) as one op on the CPU.
 //!
 //! Each op of candle's graph costs its backward pass a zero tensor of its output's size and a
-//! sum into it (candle's gradient store), on the calling thread. The stem's convolution and
+//! sum into it (upstream candle's gradient store, on the calling thread; the workspace's patched
+//! copy stores a first gradient as it is, vendor/README.md, but still holds every map of the
+//! graph until its gradient is used). The stem's convolution and
 //! BatchNorm outputs are the largest maps of the network (four times the pool's output each):
 //! in the `small` training step (160 node images of 64 px) 2.6M entries each, 40% of every
 //! entry the gradient store handled. As one op, [`StemOp`], the stem keeps its convolution's

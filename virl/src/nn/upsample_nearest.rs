@@ -7,8 +7,8 @@
 //! step (`small`: 32 and 16 channels, so 48 convolutions a step). Here each entry of the input's
 //! gradient is `(((0 + g[2y][2x]) + g[2y][2x+1]) + g[2y+1][2x]) + g[2y+1][2x+1]`, the order in which
 //! that convolution sums its four products (multiplying by one is exact), planes in parallel
-//! tasks; the values and gradients are candle's to the bit (tested). Other devices and dtypes
-//! run candle's `upsample_nearest2d`.
+//! tasks; the values and gradients are candle's to the bit, but for the sign of a zero gradient
+//! (tested). Other devices and dtypes run candle's `upsample_nearest2d`.
 
 use candle_core::{CpuStorage, CustomOp1, DType, Layout, Shape, Tensor};
 
