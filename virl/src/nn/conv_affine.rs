@@ -1,9 +1,9 @@
 //! [`conv_bn_act`]: a training convolution followed by frozen BatchNorm (and ReLU) as one op on
 //! the CPU, for the ResNet blocks' first convolution and their downsampling branch.
 //!
-//! As for the stem ([`crate::nn::stem`]): upstream candle's gradient store gives every op's
-//! output a zero tensor and a sum on the calling thread (the workspace's patched copy, a stored
-//! gradient). [`ConvAffineOp`] keeps the convolution's output for
+//! As for the stem ([`crate::nn::stem`]): every op's output is a map candle's gradient store
+//! handles (upstream: a zero tensor and a sum on the calling thread; the workspace's patched
+//! copy stores its first gradient as it is). [`ConvAffineOp`] keeps the convolution's output for
 //! its own backward pass and hands candle only the BatchNorm's, one map less per fused pair. It
 //! runs [`ConvOp`] and [`AffineAct`] in the same order as the two ops did, so values and
 //! gradients are the same (tested bit for bit). It applies to CPU f32 inputs that need a
